@@ -1,0 +1,13 @@
+"""sb3-toss: learn when to toss a box into its slot and when to place it, and how to toss."""
+
+import gymnasium as gym
+
+__version__ = "0.1.0"
+
+# One registration loop, panda-gym style: ``gym.make("sb3_toss/Toss-v0")`` works after
+# ``import sb3_toss``. The entry point is a string so that pybullet loads only on make().
+for _env_id, _entry_point in (("sb3_toss/Toss-v0", "sb3_toss.envs.toss_env:TossEnv"),):
+    if _env_id not in gym.registry:
+        gym.register(id=_env_id, entry_point=_entry_point, max_episode_steps=30)
+
+__all__ = ["__version__"]
