@@ -1,0 +1,299 @@
+"""Branching Dueling Q-Network style DQN for MultiDiscrete action spaces."""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import DQN
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from torch.nn import functional as F
+
+from sb3_toss.bdqn.policies import (
+    BranchingDQNPolicy,
+    BranchingQNetwork,
+    MlpPolicy,
+    check_multidiscrete,
+)
+
+SelfBranchingDQN = TypeVar("SelfBranchingDQN", bound="BranchingDQN")
+
+TD_TARGETS = ("mean", "independent")
+BRANCH_EXPLORATIONS = ("joint", "independent")
+
+
+class BranchingDQN(DQN):
+    """
+    Branching Deep Q-Network for ``MultiDiscrete`` action spaces.
+
+    One Q-value head per action factor on a shared torso, so the network has ``sum(nvec)``
+    outputs instead of ``prod(nvec)``. Action branching: Tavakoli, Pardo and Kormushev,
+    "Action Branching Architectures for Deep Reinforcement Learning", AAAI 2018,
+    https://arxiv.org/abs/1711.08946. Default hyperparameters follow Kiyokawa et al.,
+    "Task-Difficulty-Aware Efficient Object Arrangement Leveraging Tossing Motions",
+    where this is the Tossing Motion Generator.
+
+    From Kiyokawa et al.: ``learning_rate=1e-3``, ``batch_size=64``, ``gamma=0.8``, a
+    ``[256, 256]`` torso (the policy default), ``exploration_initial_eps=0.95``,
+    ``exploration_final_eps=0.05`` and ``exploration_fraction=1.0`` (epsilon decays linearly over
+    the whole run). The others (``buffer_size``, ``learning_starts``, ``train_freq``,
+    ``gradient_steps``, ``target_update_interval``, ``tau``, ``max_grad_norm``) are our choices
+    for a run of about 30,000 steps. From BDQ: the mean-over-branches double-Q TD target and,
+    with ``policy_kwargs={"dueling": True}``, the dueling aggregation
+    ``Q_d = V + A_d - mean(A_d)``.
+
+    :param policy: The policy model to use (``"MlpPolicy"`` or a policy class)
+    :param env: The environment to learn from (if registered in Gym, can be str).
+        Its action space must be ``MultiDiscrete`` with a 1-D ``nvec``.
+    :param learning_rate: The learning rate, it can be a function
+        of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before
+        learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1),
+        default 1 for hard update
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple
+        of frequency and unit like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout
+        (see ``train_freq``). Set to ``-1`` means to do as many gradient steps as steps done in
+        the environment during the rollout.
+    :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+        at a cost of more complexity.
+    :param n_steps: When ``n_steps > 1``, uses n-step returns (with the ``NStepReplayBuffer``).
+        Only used when ``replay_buffer_class`` is ``None``.
+    :param target_update_interval: update the target network every ``target_update_interval``
+        environment steps.
+    :param exploration_fraction: fraction of entire training period over which the exploration
+        rate is reduced
+    :param exploration_initial_eps: initial value of random action probability
+    :param exploration_final_eps: final value of random action probability
+    :param max_grad_norm: The maximum value for the gradient clipping
+    :param td_target: ``"mean"`` (BDQ): one target shared by all branches,
+        ``y = r + gamma * (1 - done) * mean_d Q'_d(s', argmax_a Q_d(s', a))``;
+        ``"independent"``: one target per branch,
+        ``y_d = r + gamma * (1 - done) * Q'_d(s', argmax_a Q_d(s', a))``.
+        Both use double Q-learning (online net picks, target net evaluates); the Huber loss is
+        averaged over branches.
+    :param branch_exploration: ``"joint"``: with probability epsilon the whole action is
+        random (eq. 1 of Kiyokawa et al.); ``"independent"``: every branch is replaced by a
+        random sub-action with probability epsilon on its own.
+    :param stats_window_size: Window size for the rollout logging, specifying the number of
+        episodes to average the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation,
+        e.g. ``{"net_arch": [256, 256], "dueling": True}``
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or
+        wrappers used), 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    q_net: BranchingQNetwork
+    q_net_target: BranchingQNetwork
+    policy: BranchingDQNPolicy
+    action_space: spaces.MultiDiscrete
+
+    def __init__(
+        self,
+        policy: str | type[BranchingDQNPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 100_000,
+        learning_starts: int = 100,
+        batch_size: int = 64,
+        tau: float = 1.0,
+        gamma: float = 0.8,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int = 500,
+        exploration_fraction: float = 1.0,
+        exploration_initial_eps: float = 0.95,
+        exploration_final_eps: float = 0.05,
+        max_grad_norm: float = 10,
+        td_target: str = "mean",
+        branch_exploration: str = "joint",
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if td_target not in TD_TARGETS:
+            raise ValueError(f"td_target must be one of {TD_TARGETS}, got {td_target!r}")
+        if branch_exploration not in BRANCH_EXPLORATIONS:
+            raise ValueError(
+                f"branch_exploration must be one of {BRANCH_EXPLORATIONS}, "
+                f"got {branch_exploration!r}"
+            )
+        # SB3 would only fail an assert listing space classes; check first for a clear message.
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            check_multidiscrete(env.action_space, type(self).__name__)
+
+        # DQN.__init__ hard-codes supported_action_spaces=(spaces.Discrete,), so it is skipped
+        # and its attribute set-up repeated below; everything else is inherited from DQN.
+        OffPolicyAlgorithm.__init__(
+            self,
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=(spaces.MultiDiscrete,),
+            support_multi_env=True,
+        )
+
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_fraction = exploration_fraction
+        self.target_update_interval = target_update_interval
+        # Counts env.step() calls, for target updates with several envs
+        self._n_calls = 0
+        self.max_grad_norm = max_grad_norm
+        self.exploration_rate = 0.0
+        self.td_target = td_target
+        self.branch_exploration = branch_exploration
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Switch to train mode (this affects batch norm / dropout)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+
+        q_net, q_net_target = self.q_net, self.q_net_target
+        offsets = q_net.offsets
+        # Stored actions are absolute (they include MultiDiscrete.start); columns are not.
+        column_shift = offsets - q_net.action_start
+        mean_target = self.td_target == "mean"
+
+        losses = []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            with th.no_grad():
+                # Double Q-learning per branch: the online net picks, the target net evaluates.
+                next_columns = (
+                    q_net.greedy_indices(q_net.q_values_flat(replay_data.next_observations))
+                    + offsets
+                )
+                next_q_values = q_net_target.q_values_flat(replay_data.next_observations).gather(
+                    1, next_columns
+                )
+                if mean_target:
+                    next_q_values = next_q_values.mean(dim=1, keepdim=True)
+                target_q_values = (
+                    replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+                )
+
+            current_q_values = q_net.q_values_flat(replay_data.observations).gather(
+                1, replay_data.actions.long() + column_shift
+            )
+            # Mean over batch and branches: each branch's Huber loss weighs the same.
+            loss = F.smooth_l1_loss(current_q_values, target_q_values.expand_as(current_q_values))
+            losses.append(loss.item())
+
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+
+        self._n_updates += gradient_steps
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(losses))
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Get the greedy per-branch action, with epsilon-greedy exploration when not deterministic.
+
+        :param observation: the input observation, single or vectorized
+        :param state: The last states (can be None, used in recurrent policies)
+        :param episode_start: The last masks (can be None, used in recurrent policies)
+        :param deterministic: Whether or not to return deterministic actions.
+        :return: the model's action, of shape ``(n_factors,)`` or ``(n_envs, n_factors)``, and
+            the next state (used in recurrent policies)
+        """
+        action, state = self.policy.predict(observation, state, episode_start, deterministic)
+        action = action.astype(np.int64, copy=False)
+        if deterministic or self.exploration_rate <= 0.0:
+            return action, state
+
+        n_factors = len(self.action_space.nvec)
+        greedy = action.reshape(-1, n_factors)
+        n_batch = greedy.shape[0]
+        # Unlike SB3's DQN, which draws once per call, every env decides on its own, so the
+        # exploration rate per env does not depend on the number of envs. The action space's
+        # generator is the one SB3 seeds in set_random_seed(), so runs stay reproducible.
+        rng = self.action_space.np_random
+        if self.branch_exploration == "joint":
+            explore = rng.random((n_batch, 1)) < self.exploration_rate
+        else:
+            explore = rng.random((n_batch, n_factors)) < self.exploration_rate
+        if not explore.any():
+            return action, state
+        nvec = self.action_space.nvec
+        random_action = self.action_space.start + rng.integers(nvec, size=(n_batch, n_factors))
+        mixed = np.where(explore, random_action, greedy).astype(np.int64, copy=False)
+        return mixed.reshape(action.shape), state
+
+    def learn(
+        self: SelfBranchingDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "BranchingDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBranchingDQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )

@@ -1,0 +1,328 @@
+"""Branching Q-networks for MultiDiscrete action spaces (Tavakoli et al., 2018)."""
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    FlattenExtractor,
+    create_mlp,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+
+def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN") -> None:
+    """
+    Raise a readable error unless ``action_space`` is a 1-D ``MultiDiscrete`` space.
+
+    :param action_space: The action space to check
+    :param owner: Name used in the error message
+    """
+    if not isinstance(action_space, spaces.MultiDiscrete):
+        raise TypeError(
+            f"{owner} needs a MultiDiscrete action space, got {action_space!r}. "
+            "Use stable_baselines3.DQN for Discrete actions."
+        )
+    if len(action_space.nvec.shape) != 1:
+        raise ValueError(
+            f"{owner} needs a MultiDiscrete action space with a 1-D nvec, "
+            f"got {action_space!r} with nvec of shape {action_space.nvec.shape}"
+        )
+
+
+def dueling_aggregate(
+    value: th.Tensor, advantages: th.Tensor, branch_index: th.Tensor, nvec: th.Tensor
+) -> th.Tensor:
+    """
+    Dueling aggregation of BDQ, done on all branches at once.
+
+    ``Q_d(s, a) = V(s) + A_d(s, a) - mean_a' A_d(s, a')`` for every branch ``d``.
+
+    :param value: State value, shape ``(batch, 1)``
+    :param advantages: Concatenated advantages of all branches, shape ``(batch, sum(nvec))``
+    :param branch_index: Branch of every advantage column, shape ``(sum(nvec),)``
+    :param nvec: Number of actions of every branch, shape ``(n_branches,)``
+    :return: Concatenated Q-values, shape ``(batch, sum(nvec))``
+    """
+    sums = advantages.new_zeros(advantages.shape[0], nvec.shape[0]).index_add_(
+        1, branch_index, advantages
+    )
+    means = sums / nvec.to(advantages.dtype)
+    return value + advantages - means[:, branch_index]
+
+
+class BranchingQNetwork(BasePolicy):
+    """
+    Action-branching Q-network: a shared torso and one linear head per action factor.
+
+    The heads of all branches are held as a single ``nn.Linear`` with ``sum(nvec)`` outputs
+    (rows ``offsets[d]:offsets[d] + nvec[d]`` are branch ``d``). This is the same function as
+    separate heads, but lets the training step work on all branches with one matmul and one
+    ``gather`` instead of a Python loop.
+
+    :param observation_space: Observation space
+    :param action_space: Action space (``MultiDiscrete`` with a 1-D ``nvec``)
+    :param features_extractor: Network to extract features
+    :param features_dim: Number of features
+    :param net_arch: Hidden layer sizes of the shared torso (default ``[256, 256]``)
+    :param activation_fn: Activation function
+    :param dueling: Whether to use the dueling aggregation
+        ``Q_d = V + A_d - mean(A_d)`` with one state-value head shared by all branches
+    :param normalize_images: Whether to normalize images or not,
+         dividing by 255.0 (True by default)
+    """
+
+    action_space: spaces.MultiDiscrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.MultiDiscrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        dueling: bool = False,
+        normalize_images: bool = True,
+    ) -> None:
+        check_multidiscrete(action_space, type(self).__name__)
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor=features_extractor,
+            normalize_images=normalize_images,
+        )
+
+        if net_arch is None:
+            net_arch = [256, 256]
+
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.dueling = dueling
+
+        nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
+        self.n_branches = len(nvec)
+        self.max_actions = int(nvec.max())
+        n_outputs = int(nvec.sum())
+        offsets = np.concatenate([[0], np.cumsum(nvec)[:-1]])
+
+        self.torso = nn.Sequential(*create_mlp(self.features_dim, -1, net_arch, activation_fn))
+        last_dim = net_arch[-1] if len(net_arch) > 0 else self.features_dim
+        self.heads = nn.Linear(last_dim, n_outputs)
+        self.value_head = nn.Linear(last_dim, 1) if dueling else None
+
+        # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
+        self.register_buffer("nvec", th.as_tensor(nvec), persistent=False)
+        self.register_buffer("offsets", th.as_tensor(offsets, dtype=th.int64), persistent=False)
+        self.register_buffer(
+            "branch_index",
+            th.repeat_interleave(th.arange(self.n_branches), th.as_tensor(nvec)),
+            persistent=False,
+        )
+        self.register_buffer(
+            "action_start",
+            th.as_tensor(np.asarray(self.action_space.start, dtype=np.int64)),
+            persistent=False,
+        )
+        # Maps the padded (n_branches, max_actions) grid onto flat columns; padding points at an
+        # extra -inf column so argmax over the padded grid never picks a non-existent action.
+        pad_index = np.full((self.n_branches, self.max_actions), n_outputs, dtype=np.int64)
+        for d, (offset, n) in enumerate(zip(offsets, nvec, strict=True)):
+            pad_index[d, :n] = np.arange(offset, offset + n)
+        self.register_buffer("pad_index", th.as_tensor(pad_index.reshape(-1)), persistent=False)
+
+    def q_values_flat(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        Q-values of all branches, concatenated.
+
+        :param obs: Observation
+        :return: Tensor of shape ``(batch, sum(nvec))``; branch ``d`` occupies columns
+            ``offsets[d]:offsets[d] + nvec[d]``.
+        """
+        latent = self.torso(self.extract_features(obs, self.features_extractor))
+        q_values = self.heads(latent)
+        if self.value_head is not None:
+            q_values = dueling_aggregate(
+                self.value_head(latent), q_values, self.branch_index, self.nvec
+            )
+        return q_values
+
+    def pad(self, q_flat: th.Tensor) -> th.Tensor:
+        """
+        Reshape concatenated branch Q-values into a padded grid.
+
+        :param q_flat: Tensor of shape ``(batch, sum(nvec))``
+        :return: Tensor of shape ``(batch, n_branches, max(nvec))``, padded with ``-inf``
+        """
+        filler = q_flat.new_full((q_flat.shape[0], 1), -th.inf)
+        padded = th.cat([q_flat, filler], dim=1).index_select(1, self.pad_index)
+        return padded.view(-1, self.n_branches, self.max_actions)
+
+    def greedy_indices(self, q_flat: th.Tensor) -> th.Tensor:
+        """
+        Per-branch argmax, as 0-based indices within each branch.
+
+        :param q_flat: Tensor of shape ``(batch, sum(nvec))``
+        :return: Tensor of shape ``(batch, n_branches)``
+        """
+        return self.pad(q_flat).argmax(dim=2)
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        Predict the per-branch Q-values.
+
+        :param obs: Observation
+        :return: Tensor of shape ``(batch, n_branches, max(nvec))``; entry ``[b, d, a]`` is
+            ``Q_d(s_b, a)`` and entries with ``a >= nvec[d]`` are ``-inf``.
+        """
+        return self.pad(self.q_values_flat(obs))
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self.greedy_indices(self.q_values_flat(observation)) + self.action_start
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                features_dim=self.features_dim,
+                activation_fn=self.activation_fn,
+                dueling=self.dueling,
+                features_extractor=self.features_extractor,
+            )
+        )
+        return data
+
+
+class BranchingDQNPolicy(BasePolicy):
+    """
+    Policy class with a branching Q-network and its target network, for BranchingDQN.
+
+    :param observation_space: Observation space
+    :param action_space: Action space (``MultiDiscrete`` with a 1-D ``nvec``)
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param net_arch: Hidden layer sizes of the shared torso (default ``[256, 256]``)
+    :param activation_fn: Activation function
+    :param dueling: Whether to use the dueling aggregation ``Q_d = V + A_d - mean(A_d)``
+    :param features_extractor_class: Features extractor to use.
+    :param features_extractor_kwargs: Keyword arguments
+        to pass to the features extractor.
+    :param normalize_images: Whether to normalize images or not,
+         dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use,
+        ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments,
+        excluding the learning rate, to pass to the optimizer
+    """
+
+    q_net: BranchingQNetwork
+    q_net_target: BranchingQNetwork
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.MultiDiscrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        dueling: bool = False,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        check_multidiscrete(action_space, type(self).__name__)
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+
+        if net_arch is None:
+            net_arch = [256, 256]
+
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.dueling = dueling
+
+        self.net_args = {
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+            "net_arch": self.net_arch,
+            "activation_fn": self.activation_fn,
+            "dueling": self.dueling,
+            "normalize_images": normalize_images,
+        }
+
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        """
+        Create the network and the optimizer.
+
+        Put the target network into evaluation mode.
+
+        :param lr_schedule: Learning rate schedule
+            lr_schedule(1) is the initial learning rate
+        """
+        self.q_net = self.make_q_net()
+        self.q_net_target = self.make_q_net()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.set_training_mode(False)
+
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.parameters(),
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,
+        )
+
+    def make_q_net(self) -> BranchingQNetwork:
+        # Separate features extractors, otherwise online and target nets would share weights.
+        net_args = self._update_features_extractor(self.net_args, features_extractor=None)
+        return BranchingQNetwork(**net_args).to(self.device)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self.q_net._predict(obs, deterministic=deterministic)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_args["net_arch"],
+                activation_fn=self.net_args["activation_fn"],
+                dueling=self.net_args["dueling"],
+                lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+            )
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the policy in either training or evaluation mode.
+
+        This affects certain modules, such as batch normalisation and dropout.
+
+        :param mode: if true, set to training mode, else set to evaluation mode
+        """
+        self.q_net.set_training_mode(mode)
+        self.training = mode
+
+
+MlpPolicy = BranchingDQNPolicy
