@@ -1,0 +1,321 @@
+"""The one module that speaks to pybullet: a thin wrapper owning one physics client."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from importlib import resources
+
+import numpy as np
+import pybullet as pb
+
+TIMESTEP = 1.0 / 240.0
+
+
+class Sim:
+    """One headless PyBullet physics client (DIRECT) and the calls the simulator needs.
+
+    Nothing else in sb3-toss imports pybullet: robot, scene, toss and perception code ask
+    this class, so the physics client, its time step and its state live in one place.
+
+    :param timestep: physics time step (s); 240 Hz is PyBullet's default
+    :param gravity: gravity along world z (m/s^2)
+    """
+
+    def __init__(self, timestep: float = TIMESTEP, gravity: float = -9.81) -> None:
+        self.client = pb.connect(pb.DIRECT)
+        self.timestep = timestep
+        pb.setTimeStep(timestep, physicsClientId=self.client)
+        pb.setGravity(0.0, 0.0, gravity, physicsClientId=self.client)
+        # Deterministic replay after restoreState needs the solver to start cold.
+        pb.setPhysicsEngineParameter(
+            deterministicOverlappingPairs=1, physicsClientId=self.client
+        )
+        self.time = 0.0
+
+    # -- lifecycle ---------------------------------------------------------------
+    def close(self) -> None:
+        """Disconnect the physics client (idempotent)."""
+        if self.client >= 0:
+            try:
+                pb.disconnect(physicsClientId=self.client)
+            except pb.error:
+                pass
+            self.client = -1
+
+    def save_state(self) -> int:
+        """Snapshot of all body states, for resets without rebuilding."""
+        return pb.saveState(physicsClientId=self.client)
+
+    def restore_state(self, state_id: int) -> None:
+        """Return every body to a snapshot taken by :meth:`save_state`."""
+        pb.restoreState(stateId=state_id, physicsClientId=self.client)
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics ``n`` steps."""
+        for _ in range(n):
+            pb.stepSimulation(physicsClientId=self.client)
+        self.time += n * self.timestep
+
+    # -- bodies ------------------------------------------------------------------
+    def load_asset(self, name: str, position: Sequence[float], yaw: float = 0.0) -> int:
+        """Load a URDF shipped in ``sb3_toss/envs/assets`` with a fixed base."""
+        path = resources.files("sb3_toss.envs") / "assets" / name
+        with resources.as_file(path) as urdf:
+            return pb.loadURDF(
+                str(urdf),
+                basePosition=position,
+                baseOrientation=pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
+                useFixedBase=True,
+                flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=self.client,
+            )
+
+    def create_box(
+        self,
+        half_extents: Sequence[float],
+        position: Sequence[float],
+        mass: float = 0.0,
+        rgba: Sequence[float] = (0.8, 0.6, 0.4, 1.0),
+        friction: float = 0.5,
+        ccd: bool = False,
+    ) -> int:
+        """Create a box; ``mass=0`` makes it static.
+
+        Dynamic boxes use maximal coordinates, the only bodies on which PyBullet's
+        continuous collision detection acts, so a fast box cannot tunnel a wall.
+        """
+        col = pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=self.client
+        )
+        vis = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba, physicsClientId=self.client
+        )
+        body = pb.createMultiBody(
+            baseMass=mass,
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=position,
+            useMaximalCoordinates=mass > 0,
+            physicsClientId=self.client,
+        )
+        pb.changeDynamics(
+            body,
+            -1,
+            lateralFriction=friction,
+            restitution=0.05,
+            rollingFriction=0.0,
+            spinningFriction=0.001,
+            physicsClientId=self.client,
+        )
+        if ccd:
+            radius = 0.5 * float(min(half_extents))
+            pb.changeDynamics(
+                body,
+                -1,
+                ccdSweptSphereRadius=radius,
+                contactProcessingThreshold=0.0,
+                activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                physicsClientId=self.client,
+            )
+        return body
+
+    def set_friction(self, body: int, link: int, friction: float) -> None:
+        pb.changeDynamics(body, link, lateralFriction=friction, physicsClientId=self.client)
+
+    def sleep(self, body: int) -> None:
+        """Put a resting body to sleep; any contact wakes it (saves solver time)."""
+        pb.changeDynamics(
+            body, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=self.client
+        )
+
+    def wake(self, body: int) -> None:
+        pb.changeDynamics(
+            body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP, physicsClientId=self.client
+        )
+
+    def set_color(self, body: int, rgba: Sequence[float], link: int = -1) -> None:
+        pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=self.client)
+
+    def pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """Base position and quaternion (x, y, z, w) of a body."""
+        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        return np.asarray(pos), np.asarray(orn)
+
+    def set_pose(
+        self, body: int, position: Sequence[float], orientation: Sequence[float] = (0, 0, 0, 1)
+    ) -> None:
+        pb.resetBasePositionAndOrientation(
+            body, position, orientation, physicsClientId=self.client
+        )
+        pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
+
+    def velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        lin, ang = pb.getBaseVelocity(body, physicsClientId=self.client)
+        return np.asarray(lin), np.asarray(ang)
+
+    def contact_bodies(self, body: int) -> set[tuple[int, int]]:
+        """(other body, other link) pairs currently touching ``body``."""
+        return {
+            (c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)
+        }
+
+    def touching(self, body_a: int, body_b: int) -> bool:
+        return bool(pb.getContactPoints(body_a, body_b, physicsClientId=self.client))
+
+    def set_collision(self, body_a: int, link_a: int, body_b: int, link_b: int, on: bool) -> None:
+        pb.setCollisionFilterPair(
+            body_a, body_b, link_a, link_b, int(on), physicsClientId=self.client
+        )
+
+    # -- articulated bodies -------------------------------------------------------
+    def joint_names(self, body: int) -> list[str]:
+        n = pb.getNumJoints(body, physicsClientId=self.client)
+        return [
+            pb.getJointInfo(body, j, physicsClientId=self.client)[1].decode() for j in range(n)
+        ]
+
+    def link_pose(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of a link frame (the URDF link origin, not its centre of mass)."""
+        state = pb.getLinkState(
+            body, link, computeForwardKinematics=True, physicsClientId=self.client
+        )
+        return np.asarray(state[4]), np.asarray(state[5])
+
+    def link_velocity(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+        state = pb.getLinkState(
+            body, link, computeLinkVelocity=True, physicsClientId=self.client
+        )
+        return np.asarray(state[6]), np.asarray(state[7])
+
+    def reset_joints(self, body: int, joints: Sequence[int], positions: Sequence[float]) -> None:
+        for j, q in zip(joints, positions, strict=True):
+            pb.resetJointState(body, j, float(q), 0.0, physicsClientId=self.client)
+
+    def joint_positions(self, body: int, joints: Sequence[int]) -> np.ndarray:
+        states = pb.getJointStates(body, joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states])
+
+    def joint_velocities(self, body: int, joints: Sequence[int]) -> np.ndarray:
+        states = pb.getJointStates(body, joints, physicsClientId=self.client)
+        return np.array([s[1] for s in states])
+
+    def drive_joints(
+        self,
+        body: int,
+        joints: Sequence[int],
+        positions: Sequence[float],
+        velocities: Sequence[float],
+        forces: Sequence[float],
+        position_gain: float = 0.3,
+        velocity_gain: float = 1.0,
+    ) -> None:
+        """Joint motors track a position and velocity set-point (one trajectory sample)."""
+        n = len(joints)
+        pb.setJointMotorControlArray(
+            body,
+            joints,
+            pb.POSITION_CONTROL,
+            targetPositions=positions,
+            targetVelocities=velocities,
+            forces=forces,
+            positionGains=[position_gain] * n,
+            velocityGains=[velocity_gain] * n,
+            physicsClientId=self.client,
+        )
+
+    def set_joint_damping(self, body: int, joints: Sequence[int], damping: float) -> None:
+        for j in joints:
+            pb.changeDynamics(
+                body, j, jointDamping=damping, linearDamping=0.0, angularDamping=0.0,
+                physicsClientId=self.client,
+            )
+
+    # -- constraints ----------------------------------------------------------------
+    def create_fixed_constraint(self, parent: int, parent_link: int, child: int) -> int:
+        """A fixed constraint, created inactive (zero force); see :meth:`set_constraint`."""
+        cid = pb.createConstraint(
+            parent,
+            parent_link,
+            child,
+            -1,
+            pb.JOINT_FIXED,
+            (0, 0, 0),
+            (0, 0, 0),
+            (0, 0, 0),
+            physicsClientId=self.client,
+        )
+        pb.changeConstraint(cid, maxForce=0.0, physicsClientId=self.client)
+        return cid
+
+    def set_constraint(
+        self,
+        cid: int,
+        max_force: float,
+        child_pivot: Sequence[float] | None = None,
+        child_orientation: Sequence[float] | None = None,
+    ) -> None:
+        """Move a constraint's child frame and cap its force (0 releases it)."""
+        kwargs = {}
+        if child_pivot is not None:
+            kwargs["jointChildPivot"] = child_pivot
+        if child_orientation is not None:
+            kwargs["jointChildFrameOrientation"] = child_orientation
+        pb.changeConstraint(cid, maxForce=float(max_force), physicsClientId=self.client, **kwargs)
+
+    # -- camera -----------------------------------------------------------------------
+    def camera(
+        self,
+        eye: Sequence[float],
+        target: Sequence[float],
+        width: int,
+        height: int,
+        fov: float = 60.0,
+        near: float = 0.05,
+        far: float = 5.0,
+        up: Sequence[float] = (0, 0, 1),
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Render RGB (uint8 HxWx3), metric depth (HxW, m) and segmentation (body ids, HxW).
+
+        Uses the CPU tiny renderer, so it works headless. Segmentation holds body ids
+        (background -1).
+        """
+        view = pb.computeViewMatrix(eye, target, up, physicsClientId=self.client)
+        proj = pb.computeProjectionMatrixFOV(fov, width / height, near, far,
+                                             physicsClientId=self.client)
+        _, _, rgba, depth, seg = pb.getCameraImage(
+            width,
+            height,
+            view,
+            proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+            physicsClientId=self.client,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
+        d = np.asarray(depth, dtype=np.float64).reshape(height, width)
+        metric = far * near / (far - (far - near) * d)
+        seg = np.asarray(seg, dtype=np.int64).reshape(height, width)
+        body = np.where(seg < 0, -1, seg & 0xFFFFFF)
+        return rgb, metric, body
+
+    @staticmethod
+    def euler(quaternion: Sequence[float]) -> np.ndarray:
+        return np.asarray(pb.getEulerFromQuaternion(quaternion))
+
+    @staticmethod
+    def quaternion(euler: Sequence[float]) -> np.ndarray:
+        return np.asarray(pb.getQuaternionFromEuler(euler))
+
+    @staticmethod
+    def rotation(quaternion: Sequence[float]) -> np.ndarray:
+        return np.asarray(pb.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
+
+    @staticmethod
+    def multiply(pos_a, orn_a, pos_b, orn_b) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = pb.multiplyTransforms(pos_a, orn_a, pos_b, orn_b)
+        return np.asarray(pos), np.asarray(orn)
+
+    @staticmethod
+    def invert(pos, orn) -> tuple[np.ndarray, np.ndarray]:
+        p, o = pb.invertTransform(pos, orn)
+        return np.asarray(p), np.asarray(o)
