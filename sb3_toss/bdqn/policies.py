@@ -170,7 +170,8 @@ class BranchingQNetwork(BasePolicy):
         :param q_flat: Tensor of shape ``(batch, sum(nvec))``
         :return: Tensor of shape ``(batch, n_branches)``
         """
-        return self.pad(q_flat).argmax(dim=2)
+        # max().indices rather than argmax(): same result, about twice as fast on CPU here.
+        return self.pad(q_flat).max(dim=2).indices
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
