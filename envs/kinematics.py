@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -83,21 +84,21 @@ class SwingProfile:
     max_speed: float = MAX_JOINT_SPEED
     max_acceleration: float = MAX_JOINT_ACCELERATION
 
-    @property
+    @cached_property
     def _span(self) -> float:
         return max(float(np.max(np.abs(self.q_release - self.q_start))), 1e-6)
 
-    @property
+    @cached_property
     def path_speed(self) -> float:
         """Path speed du/dt at release."""
         v, a = self.max_speed / self._span, self.max_acceleration / self._span
         return min(v, math.sqrt(2.0 * a))
 
-    @property
+    @cached_property
     def path_acceleration(self) -> float:
         return self.max_acceleration / self._span
 
-    @property
+    @cached_property
     def release_time(self) -> float:
         """Time from rest at the start angles to passing the release angles."""
         a, v = self.path_acceleration, self.path_speed
@@ -105,7 +106,7 @@ class SwingProfile:
         d_acc = 0.5 * a * t_acc**2
         return t_acc + max(0.0, 1.0 - d_acc) / v
 
-    @property
+    @cached_property
     def stop_time(self) -> float:
         """Time at which the arm is at rest again after release."""
         return self.release_time + self.path_speed / self.path_acceleration
@@ -114,6 +115,7 @@ class SwingProfile:
         """Joint positions and velocities at time ``t`` after the swing starts."""
         a, v = self.path_acceleration, self.path_speed
         t_acc, t_rel = v / a, self.release_time
+        # Time laws are sampled at every physics step: keep this free of numpy reductions.
         if t <= t_acc:
             u, du = 0.5 * a * t * t, a * t
         elif t <= t_rel:
@@ -121,8 +123,11 @@ class SwingProfile:
         else:
             tb = min(t - t_rel, v / a)
             u, du = 1.0 + v * tb - 0.5 * a * tb * tb, v - a * tb
-        delta = self.q_release - self.q_start
-        return self.q_start + u * delta, du * delta
+        return self.q_start + u * self._delta, du * self._delta
+
+    @cached_property
+    def _delta(self) -> np.ndarray:
+        return self.q_release - self.q_start
 
 
 def move_time(

@@ -27,8 +27,10 @@ class Sim:
         pb.setTimeStep(timestep, physicsClientId=self.client)
         pb.setGravity(0.0, 0.0, gravity, physicsClientId=self.client)
         # Deterministic replay after restoreState needs the solver to start cold.
+        # Deterministic pair order makes a replay after restoreState exact; 20 solver
+        # iterations (default 50) hold resting boxes and cut the step cost by a third.
         pb.setPhysicsEngineParameter(
-            deterministicOverlappingPairs=1, physicsClientId=self.client
+            deterministicOverlappingPairs=1, numSolverIterations=20, physicsClientId=self.client
         )
         self.time = 0.0
 
@@ -78,11 +80,14 @@ class Sim:
         rgba: Sequence[float] = (0.8, 0.6, 0.4, 1.0),
         friction: float = 0.5,
         ccd: bool = False,
+        maximal: bool = True,
     ) -> int:
         """Create a box; ``mass=0`` makes it static.
 
-        Dynamic boxes use maximal coordinates, the only bodies on which PyBullet's
-        continuous collision detection acts, so a fast box cannot tunnel a wall.
+        Dynamic boxes use maximal coordinates by default, the only bodies on which
+        PyBullet's continuous collision detection acts. ``maximal=False`` is for a box that
+        a constraint ties to the arm: a fixed constraint between a multibody link and a
+        maximal-coordinates body drifts by centimetres in PyBullet 3.2.7.
         """
         col = pb.createCollisionShape(
             pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=self.client
@@ -95,7 +100,7 @@ class Sim:
             baseCollisionShapeIndex=col,
             baseVisualShapeIndex=vis,
             basePosition=position,
-            useMaximalCoordinates=mass > 0,
+            useMaximalCoordinates=maximal and mass > 0,
             physicsClientId=self.client,
         )
         pb.changeDynamics(
@@ -122,6 +127,10 @@ class Sim:
     def set_friction(self, body: int, link: int, friction: float) -> None:
         pb.changeDynamics(body, link, lateralFriction=friction, physicsClientId=self.client)
 
+    def set_mass(self, body: int, mass: float) -> None:
+        """Change a body's mass; 0 makes it static (PyBullet then skips it in the solver)."""
+        pb.changeDynamics(body, -1, mass=float(mass), physicsClientId=self.client)
+
     def sleep(self, body: int) -> None:
         """Put a resting body to sleep; any contact wakes it (saves solver time)."""
         pb.changeDynamics(
@@ -144,9 +153,7 @@ class Sim:
     def set_pose(
         self, body: int, position: Sequence[float], orientation: Sequence[float] = (0, 0, 0, 1)
     ) -> None:
-        pb.resetBasePositionAndOrientation(
-            body, position, orientation, physicsClientId=self.client
-        )
+        pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
         pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
     def velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
@@ -155,9 +162,7 @@ class Sim:
 
     def contact_bodies(self, body: int) -> set[tuple[int, int]]:
         """(other body, other link) pairs currently touching ``body``."""
-        return {
-            (c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)
-        }
+        return {(c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)}
 
     def touching(self, body_a: int, body_b: int) -> bool:
         return bool(pb.getContactPoints(body_a, body_b, physicsClientId=self.client))
@@ -170,9 +175,7 @@ class Sim:
     # -- articulated bodies -------------------------------------------------------
     def joint_names(self, body: int) -> list[str]:
         n = pb.getNumJoints(body, physicsClientId=self.client)
-        return [
-            pb.getJointInfo(body, j, physicsClientId=self.client)[1].decode() for j in range(n)
-        ]
+        return [pb.getJointInfo(body, j, physicsClientId=self.client)[1].decode() for j in range(n)]
 
     def link_pose(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
         """World pose of a link frame (the URDF link origin, not its centre of mass)."""
@@ -182,9 +185,7 @@ class Sim:
         return np.asarray(state[4]), np.asarray(state[5])
 
     def link_velocity(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
-        state = pb.getLinkState(
-            body, link, computeLinkVelocity=True, physicsClientId=self.client
-        )
+        state = pb.getLinkState(body, link, computeLinkVelocity=True, physicsClientId=self.client)
         return np.asarray(state[6]), np.asarray(state[7])
 
     def reset_joints(self, body: int, joints: Sequence[int], positions: Sequence[float]) -> None:
@@ -226,13 +227,22 @@ class Sim:
     def set_joint_damping(self, body: int, joints: Sequence[int], damping: float) -> None:
         for j in joints:
             pb.changeDynamics(
-                body, j, jointDamping=damping, linearDamping=0.0, angularDamping=0.0,
+                body,
+                j,
+                jointDamping=damping,
+                linearDamping=0.0,
+                angularDamping=0.0,
                 physicsClientId=self.client,
             )
 
     # -- constraints ----------------------------------------------------------------
-    def create_fixed_constraint(self, parent: int, parent_link: int, child: int) -> int:
-        """A fixed constraint, created inactive (zero force); see :meth:`set_constraint`."""
+    def create_fixed_constraint(
+        self, parent: int, parent_link: int, child: int, parent_pivot: Sequence[float]
+    ) -> int:
+        """A fixed constraint, created inactive (zero force); see :meth:`set_constraint`.
+
+        ``parent_pivot`` is in the parent link's centre-of-mass frame, as PyBullet takes it.
+        """
         cid = pb.createConstraint(
             parent,
             parent_link,
@@ -240,7 +250,7 @@ class Sim:
             -1,
             pb.JOINT_FIXED,
             (0, 0, 0),
-            (0, 0, 0),
+            parent_pivot,
             (0, 0, 0),
             physicsClientId=self.client,
         )
@@ -280,8 +290,9 @@ class Sim:
         (background -1).
         """
         view = pb.computeViewMatrix(eye, target, up, physicsClientId=self.client)
-        proj = pb.computeProjectionMatrixFOV(fov, width / height, near, far,
-                                             physicsClientId=self.client)
+        proj = pb.computeProjectionMatrixFOV(
+            fov, width / height, near, far, physicsClientId=self.client
+        )
         _, _, rgba, depth, seg = pb.getCameraImage(
             width,
             height,

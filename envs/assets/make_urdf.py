@@ -8,23 +8,23 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from sb3_toss.envs.kinematics import (  # noqa: E402
-    DH_A as A,
-    DH_ALPHA as ALPHA,
-    DH_D as D,
+from sb3_toss.envs.kinematics import DH_A as A  # noqa: E402
+from sb3_toss.envs.kinematics import DH_ALPHA as ALPHA
+from sb3_toss.envs.kinematics import DH_D as D
+from sb3_toss.envs.kinematics import (
     FINGER_LENGTH,
     GRASP_DEPTH,
     GRIP_FORCE_MAX,
     GRIPPER_BODY,
     GRIPPER_SPEED,
     GRIPPER_STROKE,
-    JOINT_EFFORT as EFFORT,
-    JOINT_LIMITS as LIMITS,
-    LINK_COM as COM,
-    LINK_INERTIA as INERTIA,
-    LINK_MASS as MASS,
-    MAX_JOINT_SPEED as VELOCITY,
 )
+from sb3_toss.envs.kinematics import JOINT_EFFORT as EFFORT
+from sb3_toss.envs.kinematics import JOINT_LIMITS as LIMITS
+from sb3_toss.envs.kinematics import LINK_COM as COM
+from sb3_toss.envs.kinematics import LINK_INERTIA as INERTIA
+from sb3_toss.envs.kinematics import LINK_MASS as MASS
+from sb3_toss.envs.kinematics import MAX_JOINT_SPEED as VELOCITY
 
 RADIUS = (0.060, 0.055, 0.045, 0.040, 0.040, 0.035)
 
@@ -58,7 +58,7 @@ def _cylinder(p0, p1, radius) -> str:
     geo = f'<geometry><cylinder radius="{radius}" length="{length:.6g}"/></geometry>'
     org = f'<origin xyz="{_fmt(mid)}" rpy="{_fmt(rpy)}"/>'
     return (
-        f"    <visual>{org}{geo}<material name=\"ur_grey\"/></visual>\n"
+        f'    <visual>{org}{geo}<material name="ur_grey"/></visual>\n'
         f"    <collision>{org}{geo}</collision>\n"
     )
 

@@ -1,0 +1,204 @@
+"""The world: floor, pedestal, pick station, shelf, container with a 4 x 5 grid, box pool."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_toss.objects import BoxObject
+
+from .robot import Arm
+from .sim import Sim
+
+SHELF_HEIGHT = 0.30  # placement surface (SPEC section 1)
+PEDESTAL_HEIGHT = 0.40
+WALL_THICKNESS = 0.02
+WALL_HEIGHT = 0.06
+ROWS, COLS = 4, 5
+# Free space around a box in its slot, per side: tight enough that neighbours matter.
+SLOT_CLEARANCE = 0.006
+CONTAINER_NEAR_EDGE = 0.28  # inner edge of the container nearest the arm, along x
+PICK_STATION = (0.0, -0.45)
+PARK_ORIGIN = (-3.0, -3.0)
+
+BOX_COLOR = (0.78, 0.58, 0.36, 1.0)
+HELD_COLOR = (0.95, 0.45, 0.1, 1.0)
+WALL_COLOR = (0.55, 0.55, 0.6, 1.0)
+SHELF_COLOR = (0.45, 0.33, 0.22, 1.0)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Slot geometry of the container for one object (W along x, D along y).
+
+    :param obj: the object the slots are sized for
+    :param rows: slots along x (away from the arm)
+    :param cols: slots along y
+    """
+
+    obj: BoxObject
+    rows: int = ROWS
+    cols: int = COLS
+
+    @property
+    def pitch(self) -> tuple[float, float]:
+        return (
+            self.obj.width + 2 * SLOT_CLEARANCE,
+            self.obj.depth + 2 * SLOT_CLEARANCE,
+        )
+
+    @property
+    def inner_min(self) -> tuple[float, float]:
+        px, py = self.pitch
+        return CONTAINER_NEAR_EDGE, -0.5 * self.cols * py
+
+    @property
+    def inner_size(self) -> tuple[float, float]:
+        px, py = self.pitch
+        return self.rows * px, self.cols * py
+
+    def slot_center(self, row: int, col: int) -> np.ndarray:
+        """World (x, y) of a slot's centre on the shelf."""
+        if not (0 <= row < self.rows and 0 <= col < self.cols):
+            raise ValueError(f"slot ({row}, {col}) is outside the {self.rows} x {self.cols} grid")
+        (x0, y0), (px, py) = self.inner_min, self.pitch
+        return np.array([x0 + (row + 0.5) * px, y0 + (col + 0.5) * py])
+
+    def slot_of(self, xy: np.ndarray) -> tuple[int, int] | None:
+        """The slot whose cell contains ``xy``, or None outside the container."""
+        (x0, y0), (px, py) = self.inner_min, self.pitch
+        r, c = int(np.floor((xy[0] - x0) / px)), int(np.floor((xy[1] - y0) / py))
+        return (r, c) if 0 <= r < self.rows and 0 <= c < self.cols else None
+
+    @property
+    def spacing(self) -> float:
+        """Distance between adjacent slot centres (the smaller pitch): f1's zero point."""
+        return min(self.pitch)
+
+
+class World:
+    """Builds the scene once for one object and resets it from a saved state.
+
+    Bodies: floor, pedestal with the arm, pick table, shelf, four container walls and a
+    pool of ``rows * cols + 1`` boxes (one for every slot plus the one in the hand), parked
+    far away when unused. Resets restore the saved state instead of rebuilding.
+
+    :param obj: the object (box size) the container is sized for
+    :param sim: an existing physics client, or None to create one
+    """
+
+    def __init__(self, obj: BoxObject, sim: Sim | None = None) -> None:
+        self.sim = sim or Sim()
+        self.obj = obj
+        self.grid = Grid(obj)
+        s = self.sim
+        self.floor = s.create_box((3.0, 3.0, 0.01), (0.0, 0.0, -0.01), friction=0.6)
+        s.create_box(
+            (0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR
+        )
+        self.arm = Arm(s, (0.0, 0.0, PEDESTAL_HEIGHT))
+        h = SHELF_HEIGHT
+        s.create_box(
+            (0.16, 0.16, h / 2), (PICK_STATION[0], PICK_STATION[1], h / 2), rgba=SHELF_COLOR
+        )
+        (x0, y0), (sx, sy) = self.grid.inner_min, self.grid.inner_size
+        t = WALL_THICKNESS
+        margin = 0.10
+        self.shelf = s.create_box(
+            (sx / 2 + t + margin, sy / 2 + t + margin, h / 2),
+            (x0 + sx / 2, y0 + sy / 2, h / 2),
+            rgba=SHELF_COLOR,
+            friction=0.5,
+        )
+        wz = h + WALL_HEIGHT / 2
+        cx, cy = x0 + sx / 2, y0 + sy / 2
+        # Walls named by the grid side they bound: -row, +row, -col, +col.
+        self.walls = {
+            "-row": s.create_box(
+                (t / 2, sy / 2 + t, WALL_HEIGHT / 2), (x0 - t / 2, cy, wz), rgba=WALL_COLOR
+            ),
+            "+row": s.create_box(
+                (t / 2, sy / 2 + t, WALL_HEIGHT / 2), (x0 + sx + t / 2, cy, wz), rgba=WALL_COLOR
+            ),
+            "-col": s.create_box(
+                (sx / 2, t / 2, WALL_HEIGHT / 2), (cx, y0 - t / 2, wz), rgba=WALL_COLOR
+            ),
+            "+col": s.create_box(
+                (sx / 2, t / 2, WALL_HEIGHT / 2), (cx, y0 + sy + t / 2, wz), rgba=WALL_COLOR
+            ),
+        }
+        self.wall_ids = frozenset(self.walls.values())
+        half = obj.half_extents
+        n_slots = self.grid.rows * self.grid.cols
+        self.pool = [
+            s.create_box(half, self.park_position(i), mass=obj.mass, rgba=BOX_COLOR, ccd=True)
+            for i in range(n_slots)
+        ]
+        # The box in the hand is a multibody: the grasp constraint is stable only on those.
+        self.pool.append(
+            s.create_box(
+                half,
+                self.park_position(n_slots),
+                mass=obj.mass,
+                rgba=HELD_COLOR,
+                ccd=True,
+                maximal=False,
+            )
+        )
+        self.held_box = self.pool[-1]
+        self.slot_boxes = self.pool[:-1]
+        self.occupancy = np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
+        self.arm.prepare_grasp(self.held_box)
+        # Parked boxes are static: resting dynamic bodies still cost solver time, asleep or
+        # not. Masses are not part of a saved state, so reset() keeps them in step.
+        self._dynamic: set[int] = set()
+        for b in self.slot_boxes:
+            s.set_mass(b, 0.0)
+        self._state = s.save_state()
+
+    def park_position(self, i: int) -> tuple[float, float, float]:
+        """A spot on the floor far from the work area, one per pool box."""
+        return (
+            PARK_ORIGIN[0] + 0.4 * (i % 6),
+            PARK_ORIGIN[1] + 0.4 * (i // 6),
+            self.obj.height / 2 + 0.001,
+        )
+
+    def reset(self, occupancy: np.ndarray | None = None) -> dict[tuple[int, int], int]:
+        """Restore the saved state and put a box in every occupied slot.
+
+        :param occupancy: rows x cols bool grid; None = empty container
+        :return: slot -> body id of the box placed there
+        """
+        self.sim.restore_state(self._state)
+        occ = (
+            np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
+            if occupancy is None
+            else np.asarray(occupancy, dtype=bool)
+        )
+        self.occupancy = occ.copy()
+        placed: dict[tuple[int, int], int] = {}
+        for i, (r, c) in enumerate(zip(*np.nonzero(occ), strict=True)):
+            placed[(int(r), int(c))] = self.slot_boxes[i]
+        self.set_dynamic(set(placed.values()))
+        for (r, c), body in placed.items():
+            self.put_in_slot(body, r, c)
+        return placed
+
+    def set_dynamic(self, bodies: set[int]) -> None:
+        """Give ``bodies`` their mass and make every other slot box static."""
+        for b in self._dynamic - bodies:
+            self.sim.set_mass(b, 0.0)
+        for b in bodies - self._dynamic:
+            self.sim.set_mass(b, self.obj.mass)
+        self._dynamic = set(bodies)
+
+    def put_in_slot(self, body: int, row: int, col: int) -> None:
+        """Set a box resting upright at a slot's centre, asleep until something hits it."""
+        x, y = self.grid.slot_center(row, col)
+        self.sim.set_pose(body, (x, y, SHELF_HEIGHT + self.obj.height / 2))
+        self.sim.sleep(body)
+
+    def close(self) -> None:
+        self.sim.close()

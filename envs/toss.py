@@ -1,0 +1,197 @@
+"""One toss in physics: grasp, swing, release, flight, landing -> a TossOutcome."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_toss.objects import BoxObject
+from sb3_toss.outcome import TossOutcome
+
+from .robot import PAD_FRICTION, GraspState, grip_force, gripper_time, swing, transfer_time
+from .scene import SHELF_HEIGHT, World
+
+# Arm configuration above the pick station (joints 1-6, rad): every task starts and ends
+# here, so PP and PT motion times are comparable.
+Q_PICK = np.array([-math.pi / 2 - 0.3, -1.75, 1.9, -1.72, -math.pi / 2, 0.0])
+PICK_STROKE = 0.10  # straight-line approach to and lift from the pick station (m)
+CARTESIAN_SPEED = 0.25  # m/s for the short straight-line moves near the pick station
+
+
+@dataclass(frozen=True)
+class TossSettings:
+    """When a toss is over and what counts as what.
+
+    :param slip_tolerance: box displacement in the hand before release that is a slip (m)
+    :param min_forward_speed: release speed along the toss direction for a toss (m/s)
+    :param settle_speed: linear speed under which the box is at rest (m/s)
+    :param settle_spin: angular speed under which the box is at rest (rad/s)
+    :param settle_steps: consecutive resting steps that end the toss
+    :param flight_cap: longest simulated time after release (s)
+    :param contact_every: check contacts every this many steps during flight
+    """
+
+    slip_tolerance: float = 0.02
+    min_forward_speed: float = 0.1
+    settle_speed: float = 0.03
+    settle_spin: float = 0.5
+    settle_steps: int = 8
+    flight_cap: float = 2.0
+    contact_every: int = 2
+
+
+def pick_time(obj: BoxObject) -> float:
+    """Approach, close on the box, lift: the same for PP and PT."""
+    return 2 * PICK_STROKE / CARTESIAN_SPEED + gripper_time(0.14 - obj.depth)
+
+
+def box_in_grasp(obj: BoxObject, grasp: GraspState, sim) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of the box in the grasp frame for a grasp state.
+
+    The tool points down with the fingers along world y; the box stands upright (its
+    height along -tool z), its width along -tool x, tilted by the gripper angle about the
+    finger axis.
+    """
+    orn = sim.quaternion((0.0, math.pi + grasp.angle, 0.0))
+    grasp_in_box = np.array([grasp.horizontal, 0.0, obj.height / 2 - grasp.vertical])
+    rot = sim.rotation(orn)
+    return -rot @ grasp_in_box, orn
+
+
+def lowest_point(sim, obj: BoxObject, pos: np.ndarray, orn: np.ndarray) -> float:
+    rot = sim.rotation(orn)
+    return float(pos[2] - np.abs(rot[2]) @ np.asarray(obj.half_extents))
+
+
+def execute_toss(
+    world: World,
+    slot: tuple[int, int],
+    grasp: GraspState,
+    start_angles: np.ndarray,
+    release_angles: np.ndarray,
+    neighbours: dict[tuple[int, int], int] | None = None,
+    settings: TossSettings = TossSettings(),
+) -> TossOutcome:
+    """Toss the held box into ``slot`` with joints 2-4 swinging from ``start_angles`` through
+    ``release_angles`` (rad). The world must already hold the neighbours (``World.reset``).
+    """
+    sim, arm, obj, grid = world.sim, world.arm, world.obj, world.grid
+    neighbours = neighbours or {}
+    dt = sim.timestep
+    target = grid.slot_center(*slot)
+    q1 = arm.aim(target)
+    q_start = arm.configuration(q1, np.asarray(start_angles, dtype=float))
+    q_release = arm.configuration(q1, np.asarray(release_angles, dtype=float))
+    profile = swing(q_start, q_release)
+    box = world.held_box
+
+    arm.reset(q_start, finger_half=obj.depth / 2 + 0.001)
+    rel = box_in_grasp(obj, grasp, sim)
+    arm.attach(box, rel, 2.0 * PAD_FRICTION * grip_force(grasp.width, obj.depth))
+    sim.wake(box)
+    start_xy = {b: sim.pose(b)[0][:2] for b in neighbours.values()}
+
+    # Swing: the motors track the time law sample by sample up to the release angles.
+    n_release = max(1, math.ceil(profile.release_time / dt))
+    for k in range(1, n_release + 1):
+        arm.drive(*profile.sample(k * dt))
+        sim.step()
+    grasp_pos, grasp_orn = arm.grasp_pose()
+    expected, _ = sim.multiply(grasp_pos, grasp_orn, *rel)
+    box_pos, _ = sim.pose(box)
+    slipped = float(np.linalg.norm(box_pos - expected)) > settings.slip_tolerance
+    release_vel, _ = sim.velocity(box)
+    direction = arm.toss_direction(q1)
+    lateral = np.array([-direction[1], direction[0], 0.0])
+    forward_speed = float(release_vel[:2] @ direction)
+    arm.release()
+
+    # Flight and landing: the arm brakes along the same path while the box flies.
+    roll = yaw = 0.0
+    touched: set[int] = set()
+    finger_contact = False
+    resting = 0
+    t = 0.0
+    n_cap = int(settings.flight_cap / dt)
+    for k in range(1, n_cap + 1):
+        t_swing = min(profile.release_time + k * dt, profile.stop_time)
+        arm.drive(*profile.sample(t_swing))
+        sim.step()
+        t = k * dt
+        lin, ang = sim.velocity(box)
+        roll += abs(float(ang @ lateral)) * dt
+        yaw += abs(float(ang[2])) * dt
+        if k % settings.contact_every == 0:
+            for body, link in sim.contact_bodies(box):
+                if body == arm.body:
+                    finger_contact = finger_contact or link in (8, 9)
+                else:
+                    touched.add(body)
+        pos, _ = sim.pose(box)
+        if pos[2] < SHELF_HEIGHT - 0.05:
+            break  # fell off the shelf: nothing more to learn from this toss
+        if (
+            np.linalg.norm(lin) < settings.settle_speed
+            and np.linalg.norm(ang) < settings.settle_spin
+        ):
+            resting += 1
+            if resting >= settings.settle_steps and t > profile.stop_time - profile.release_time:
+                break
+        else:
+            resting = 0
+
+    pos, orn = sim.pose(box)
+    grasp_pos, _ = arm.grasp_pose()
+    separated = float(np.linalg.norm(pos - grasp_pos)) > 0.5 * obj.height + 0.05
+    failure = ""
+    if slipped:
+        failure = "slipped before release"
+    elif forward_speed < settings.min_forward_speed:
+        failure = "not tossed forward"
+    elif not separated:
+        failure = "did not leave the gripper"
+    delta = pos[:2] - target
+    dx, dy = float(delta @ direction), float(delta @ lateral[:2])
+    d_z = round(lowest_point(sim, obj, pos, orn), 2)  # centimetre resolution: contact slop
+    upright = sim.rotation(orn)[2, 2] > math.cos(math.radians(20))
+    in_slot = (
+        grid.slot_of(pos[:2]) == tuple(slot)
+        and upright
+        and abs(lowest_point(sim, obj, pos, orn) - SHELF_HEIGHT) < 0.015
+    )
+    push = max(
+        (float(np.linalg.norm(sim.pose(b)[0][:2] - xy)) for b, xy in start_xy.items()),
+        default=0.0,
+    )
+    q_stop, _ = profile.sample(profile.stop_time)
+    motion_time = (
+        pick_time(obj)
+        + transfer_time(Q_PICK, q_start)
+        + profile.stop_time
+        + transfer_time(q_stop, Q_PICK)
+    )
+    return TossOutcome(
+        released=not failure,
+        d_x=abs(dx),
+        d_y=abs(dy),
+        d_z=d_z,
+        theta_roll=math.degrees(roll),
+        theta_yaw=math.degrees(yaw),
+        dx_signed=dx,
+        dy_signed=dy,
+        neighbour_contacts=len(touched & set(neighbours.values())),
+        wall_contacts=len(touched & world.wall_ids),
+        neighbour_push=push,
+        finger_contact=finger_contact,
+        motion_time=motion_time,
+        in_slot=bool(in_slot),
+        failure=failure,
+        mode="PT",
+        extra={
+            "release_speed": float(np.linalg.norm(release_vel)),
+            "flight_time": t,
+            "swing_time": profile.release_time,
+        },
+    )

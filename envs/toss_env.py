@@ -1,0 +1,258 @@
+"""``sb3_toss/Toss-v0``: one step is one toss of a box into a slot of the 4 x 5 grid."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sb3_toss.objects import BoxObject, custom_object, get_object
+from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpattern, side_kinds
+from sb3_toss.reward import RewardConfig, reward_terms
+
+from .robot import GraspState
+from .scene import World
+from .toss import execute_toss
+
+# Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
+# 2, 3, 4, then their release angles. Chosen with a ballistic sweep so that about half of
+# uniformly random actions land on the container area from a tool-down release.
+ACTION_NVEC = (28, 22, 16, 21, 15, 18)
+ACTION_RANGES_DEG = (
+    (-160.0, -120.0),  # start, joint 2 (shoulder)
+    (40.0, 110.0),  # start, joint 3 (elbow)
+    (-60.0, 0.0),  # start, joint 4 (wrist 1)
+    (-120.0, -90.0),  # release, joint 2
+    (40.0, 90.0),  # release, joint 3
+    (-70.0, -20.0),  # release, joint 4
+)
+PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slot
+
+
+def action_to_angles(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bins -> (start angles, release angles) of joints 2-4 in radians."""
+    a = np.asarray(action, dtype=np.int64).reshape(-1)
+    if a.shape != (6,) or np.any(a < 0) or np.any(a >= np.asarray(ACTION_NVEC)):
+        raise ValueError(f"action {a.tolist()} is outside MultiDiscrete({list(ACTION_NVEC)})")
+    deg = np.array(
+        [
+            lo + (hi - lo) * a[i] / (n - 1)
+            for i, ((lo, hi), n) in enumerate(zip(ACTION_RANGES_DEG, ACTION_NVEC, strict=True))
+        ]
+    )
+    rad = np.radians(deg)
+    return rad[:3], rad[3:]
+
+
+@dataclass(frozen=True)
+class GraspRanges:
+    """Where grasp states are drawn from, per object (the picker's spread).
+
+    :param horizontal: grasp offset along the box width, as a fraction of the width
+    :param vertical: depth of the grasp below the box top (m)
+    :param angle: gripper angle about the finger axis (rad)
+    :param width_below: how far below the box depth the opening may be commanded (m)
+    :param width_above: how far above (a grip that does not touch: it cannot hold)
+    """
+
+    horizontal: float = 0.2
+    vertical: tuple[float, float] = (0.025, 0.065)
+    angle: float = math.radians(10.0)
+    width_below: float = 0.008
+    width_above: float = 0.0005
+
+    def bounds(self, obj: BoxObject) -> np.ndarray:
+        """(4, 2) array of low/high for horizontal, vertical, angle, width."""
+        v_hi = min(self.vertical[1], 0.5 * obj.height)
+        return np.array(
+            [
+                [-self.horizontal * obj.width, self.horizontal * obj.width],
+                [self.vertical[0], v_hi],
+                [-self.angle, self.angle],
+                [obj.depth - self.width_below, obj.depth + self.width_above],
+            ]
+        )
+
+
+class TossEnv(gym.Env):
+    """Learn the toss: observe the grasp (and target), choose the joint angles, toss once.
+
+    Observation (``Box(-1, 1)``): the paper's four grasp values (horizontal and vertical
+    grasp position on the box, gripper angle, opening width), each scaled from its range to
+    [-1, 1], followed by the target slot's (x, y) relative to the arm base, scaled from the
+    container's extent. ``paper_state=True`` drops the target (4 values) and tosses at one
+    fixed slot. Action: ``MultiDiscrete([28, 22, 16, 21, 15, 18])``, see
+    :data:`ACTION_RANGES_DEG`. Reward: paper eqs. 2-5 (``RewardConfig(mode="prior")`` for
+    the prior-knowledge stage). Every step draws a new grasp; every reset a new target slot
+    and neighbourhood, by default a C-pattern drawn uniformly from the 12.
+
+    :param object_name: ``"O1"``..``"U3"``; ignored when ``size_mm`` is given
+    :param size_mm: custom box (width, depth, height) in millimetres
+    :param paper_state: the paper's exact 4-value observation, one fixed target slot
+    :param target_slot: the fixed slot for ``paper_state`` (default an interior slot)
+    :param cpattern: always use this C-pattern (label) instead of a random mix
+    :param reward_config: reward weights and thresholds
+    :param episode_length: tosses per episode (truncation), 30 in the paper
+    :param render_mode: ``None`` or ``"rgb_array"``
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        object_name: str = "O1",
+        size_mm: tuple[float, float, float] | None = None,
+        paper_state: bool = False,
+        target_slot: tuple[int, int] | None = None,
+        cpattern: str | None = None,
+        reward_config: RewardConfig | None = None,
+        episode_length: int = 30,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__()
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
+        if int(episode_length) < 1:
+            raise ValueError(f"episode_length={episode_length} must be at least 1")
+        self.obj = custom_object(*size_mm) if size_mm is not None else get_object(object_name)
+        self.paper_state = bool(paper_state)
+        self.reward_config = reward_config or RewardConfig()
+        self.episode_length = int(episode_length)
+        self.render_mode = render_mode
+        self.fixed_pattern = parse_cpattern(cpattern) if cpattern is not None else None
+        self.world = World(self.obj)
+        grid = self.world.grid
+        self.target_slot = tuple(target_slot) if target_slot is not None else None
+        if self.paper_state and self.target_slot is None:
+            self.target_slot = PAPER_SLOT
+        if self.target_slot is not None:
+            grid.slot_center(*self.target_slot)  # validates the slot
+        self._grasp_bounds = GraspRanges().bounds(self.obj)
+        (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
+        self._target_bounds = np.array([[x0, x0 + sx], [y0, y0 + sy]])
+        n_obs = 4 if self.paper_state else 6
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(n_obs,), dtype=np.float32)
+        self.action_space = spaces.MultiDiscrete(ACTION_NVEC)
+        self._slot: tuple[int, int] = PAPER_SLOT
+        self._occupancy = np.zeros((grid.rows, grid.cols), dtype=bool)
+        self._pattern: CPattern = ALL_CPATTERNS[0]
+        self._grasp = GraspState(0.0, 0.04, 0.0, self.obj.depth)
+        self._grasp_raw = np.zeros(4)
+        self._steps = 0
+
+    # -- scene -----------------------------------------------------------------------
+    def _patterns_for(self, slot: tuple[int, int] | None) -> list[CPattern]:
+        if slot is None:
+            return list(ALL_CPATTERNS)
+        n_walls = side_kinds(np.zeros_like(self._occupancy), *slot).count("wall")
+        return [p for p in ALL_CPATTERNS if p.n_walls == n_walls]
+
+    def _draw_scene(self, pattern: CPattern | None, slot: tuple[int, int] | None) -> None:
+        rng = self.np_random
+        grid = self.world.grid
+        if slot is None:
+            if pattern is None:
+                pattern = ALL_CPATTERNS[int(rng.integers(len(ALL_CPATTERNS)))]
+            slots = [
+                (r, c)
+                for r in range(grid.rows)
+                for c in range(grid.cols)
+                if side_kinds(np.zeros_like(self._occupancy), r, c).count("wall") == pattern.n_walls
+            ]
+            slot = slots[int(rng.integers(len(slots)))]
+        allowed = self._patterns_for(slot)
+        if pattern is None:
+            pattern = allowed[int(rng.integers(len(allowed)))]
+        elif pattern not in allowed:
+            raise ValueError(
+                f"C-pattern {pattern.name} is impossible at slot {slot}: "
+                f"possible there: {', '.join(p.name for p in allowed)}"
+            )
+        # Only the four neighbours touch the target; boxes further away would only cost
+        # simulation time.
+        occ = np.zeros_like(self._occupancy)
+        free_sides = [
+            (slot[0] + dr, slot[1] + dc)
+            for (dr, dc), kind in zip(
+                ((-1, 0), (1, 0), (0, -1), (0, 1)), side_kinds(occ, *slot), strict=True
+            )
+            if kind != "wall"
+        ]
+        for i in rng.choice(len(free_sides), size=pattern.n_movable, replace=False):
+            occ[free_sides[int(i)]] = True
+        assert classify_slot(occ, *slot) == pattern
+        self._slot, self._pattern, self._occupancy = slot, pattern, occ
+
+    def _draw_grasp(self) -> None:
+        lo, hi = self._grasp_bounds[:, 0], self._grasp_bounds[:, 1]
+        raw = self.np_random.uniform(lo, hi)
+        self._grasp_raw = raw
+        self._grasp = GraspState(*map(float, raw))
+
+    def _obs(self) -> np.ndarray:
+        b = self._grasp_bounds
+        grasp = 2.0 * (self._grasp_raw - b[:, 0]) / (b[:, 1] - b[:, 0]) - 1.0
+        if self.paper_state:
+            return grasp.astype(np.float32)
+        t = self.world.grid.slot_center(*self._slot)
+        tb = self._target_bounds
+        target = 2.0 * (t - tb[:, 0]) / (tb[:, 1] - tb[:, 0]) - 1.0
+        return np.concatenate([grasp, target]).astype(np.float32)
+
+    # -- gymnasium API ------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """New target slot and neighbourhood, new grasp.
+
+        ``options``: ``{"cpattern": "C3F1M2"}`` asks for a C-pattern, ``{"slot": (r, c)}``
+        for a slot (both may be given).
+        """
+        super().reset(seed=seed)
+        options = options or {}
+        pattern = options.get("cpattern", self.fixed_pattern)
+        pattern = parse_cpattern(pattern) if pattern is not None else None
+        slot = options.get("slot", self.target_slot)
+        if slot is not None:
+            slot = (int(slot[0]), int(slot[1]))
+            self.world.grid.slot_center(*slot)
+        self._draw_scene(pattern, slot)
+        self._draw_grasp()
+        self._steps = 0
+        return self._obs(), {"cpattern": self._pattern.name, "slot": self._slot}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        start, release = action_to_angles(action)
+        neighbours = self.world.reset(self._occupancy)
+        outcome = execute_toss(self.world, self._slot, self._grasp, start, release, neighbours)
+        terms = reward_terms(outcome, self.reward_config)
+        reward = float(terms["reward"])
+        info = outcome.as_info()
+        info.update(terms)
+        info.update(
+            cpattern=self._pattern.name,
+            slot=self._slot,
+            grasp_horizontal=self._grasp.horizontal,
+            grasp_vertical=self._grasp.vertical,
+            grasp_angle=math.degrees(self._grasp.angle),
+            grasp_width=self._grasp.width,
+        )
+        self._steps += 1
+        self._draw_grasp()
+        truncated = self._steps >= self.episode_length
+        return self._obs(), reward, False, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        rgb, _, _ = self.world.sim.camera(
+            eye=(-0.6, -1.1, 1.3), target=(0.45, 0.0, 0.35), width=320, height=240
+        )
+        return rgb
+
+    def close(self) -> None:
+        self.world.close()
