@@ -2,11 +2,38 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Sequence
 from importlib import resources
 
 import numpy as np
-import pybullet as pb
+
+
+def _import_pybullet():
+    """Import pybullet without its build-time banner (it would break one-line error
+    messages and output piped from the CLI)."""
+    try:
+        fds = [sys.stdout.fileno(), sys.stderr.fileno()]
+    except (AttributeError, OSError, ValueError):
+        fds = []
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(fd) for fd in fds]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in fds:
+            os.dup2(devnull, fd)
+        import pybullet
+    finally:
+        for fd, keep in zip(fds, saved, strict=True):
+            os.dup2(keep, fd)
+            os.close(keep)
+        os.close(devnull)
+    return pybullet
+
+
+pb = _import_pybullet()
 
 TIMESTEP = 1.0 / 240.0
 

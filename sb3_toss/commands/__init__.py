@@ -1,0 +1,1 @@
+"""Subcommands of ``sb3-toss``: one module each, with ``register(subparsers)``."""
