@@ -15,7 +15,7 @@ from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpat
 from sb3_toss.reward import RewardConfig, reward_terms
 
 from .robot import GraspState
-from .scene import World
+from .scene import Grid, World
 from .toss import execute_toss
 
 # Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
@@ -78,6 +78,30 @@ class GraspRanges:
         )
 
 
+def make_observation(
+    grasp: GraspState, obj: BoxObject, grid: Grid, slot: tuple[int, int], paper_state: bool
+) -> np.ndarray:
+    """The observation ``Toss-v0`` gives for a grasp and a target slot.
+
+    Public so that the arrangement run can ask a trained model where to toss.
+    """
+    b = GraspRanges().bounds(obj)
+    raw = np.array([grasp.horizontal, grasp.vertical, grasp.angle, grasp.width])
+    scaled = 2.0 * (raw - b[:, 0]) / (b[:, 1] - b[:, 0]) - 1.0
+    if paper_state:
+        return scaled.astype(np.float32)
+    (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
+    t = grid.slot_center(*slot)
+    target = 2.0 * (t - (x0, y0)) / (sx, sy) - 1.0
+    return np.concatenate([scaled, target]).astype(np.float32)
+
+
+def draw_grasp(obj: BoxObject, rng: np.random.Generator) -> GraspState:
+    """A grasp state as the picker would make it (uniform over :class:`GraspRanges`)."""
+    b = GraspRanges().bounds(obj)
+    return GraspState(*map(float, rng.uniform(b[:, 0], b[:, 1])))
+
+
 class TossEnv(gym.Env):
     """Learn the toss: observe the grasp (and target), choose the joint angles, toss once.
 
@@ -131,9 +155,6 @@ class TossEnv(gym.Env):
             self.target_slot = PAPER_SLOT
         if self.target_slot is not None:
             grid.slot_center(*self.target_slot)  # validates the slot
-        self._grasp_bounds = GraspRanges().bounds(self.obj)
-        (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
-        self._target_bounds = np.array([[x0, x0 + sx], [y0, y0 + sy]])
         n_obs = 4 if self.paper_state else 6
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(n_obs,), dtype=np.float32)
         self.action_space = spaces.MultiDiscrete(ACTION_NVEC)
@@ -141,7 +162,6 @@ class TossEnv(gym.Env):
         self._occupancy = np.zeros((grid.rows, grid.cols), dtype=bool)
         self._pattern: CPattern = ALL_CPATTERNS[0]
         self._grasp = GraspState(0.0, 0.04, 0.0, self.obj.depth)
-        self._grasp_raw = np.zeros(4)
         self._steps = 0
 
     # -- scene -----------------------------------------------------------------------
@@ -188,20 +208,12 @@ class TossEnv(gym.Env):
         self._slot, self._pattern, self._occupancy = slot, pattern, occ
 
     def _draw_grasp(self) -> None:
-        lo, hi = self._grasp_bounds[:, 0], self._grasp_bounds[:, 1]
-        raw = self.np_random.uniform(lo, hi)
-        self._grasp_raw = raw
-        self._grasp = GraspState(*map(float, raw))
+        self._grasp = draw_grasp(self.obj, self.np_random)
 
     def _obs(self) -> np.ndarray:
-        b = self._grasp_bounds
-        grasp = 2.0 * (self._grasp_raw - b[:, 0]) / (b[:, 1] - b[:, 0]) - 1.0
-        if self.paper_state:
-            return grasp.astype(np.float32)
-        t = self.world.grid.slot_center(*self._slot)
-        tb = self._target_bounds
-        target = 2.0 * (t - tb[:, 0]) / (tb[:, 1] - tb[:, 0]) - 1.0
-        return np.concatenate([grasp, target]).astype(np.float32)
+        return make_observation(
+            self._grasp, self.obj, self.world.grid, self._slot, self.paper_state
+        )
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(
