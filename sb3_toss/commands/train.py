@@ -1,0 +1,113 @@
+"""``sb3-toss train``: the Tossing Motion Generator for one object."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train the toss for one object (prior-knowledge stage, then the main reward)",
+        description="Train a BranchingDQN on Toss-v0 with the paper's protocol "
+        "(default 1000 episodes x 30 tosses, after a prior-knowledge stage).",
+    )
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--object", default=None, help="O1, O2 or O3 (any of O1-O3, U1-U3)")
+    what.add_argument(
+        "--size",
+        type=float,
+        nargs=3,
+        metavar=("W", "D", "H"),
+        help="custom box width, depth, height in mm",
+    )
+    p.add_argument("--episodes", type=int, default=None, help="main-stage episodes (1000)")
+    p.add_argument(
+        "--prior-episodes",
+        type=int,
+        default=None,
+        help="prior-knowledge episodes (default episodes/10; 0 skips the stage)",
+    )
+    p.add_argument("--n-envs", type=int, default=None, help="simulators in subprocesses (1)")
+    p.add_argument("--seed", type=int, default=None, help="seed (0)")
+    p.add_argument(
+        "--paper-state",
+        action="store_true",
+        default=None,
+        help="the paper's 4-value observation with one fixed target slot",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help="JSON config to start from (a run's config.json, or tune --best)",
+    )
+    p.add_argument("--run-dir", default=None, help="output folder (runs/<object>-seed<seed>)")
+    p.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN_DIR",
+        help="continue an interrupted run from its checkpoint",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def _config(args: argparse.Namespace):
+    from sb3_toss.training import TrainConfig
+
+    if args.resume is not None:
+        run_dir = Path(args.resume)
+        if not run_dir.is_dir():
+            raise ValueError(f"--resume '{run_dir}': no such run folder")
+        return TrainConfig.load(run_dir / "config.json"), run_dir
+    config = TrainConfig.load(args.config) if args.config else TrainConfig()
+    changes = {}
+    if args.object is not None:
+        changes.update(object_name=args.object, size_mm=None)
+    if args.size is not None:
+        if any(v <= 0 for v in args.size):
+            bad = next(v for v in args.size if v <= 0)
+            raise ValueError(f"--size {bad:g}: box sides must be positive (mm)")
+        changes["size_mm"] = tuple(args.size)
+    for name in ("episodes", "prior_episodes", "n_envs", "seed", "paper_state"):
+        value = getattr(args, name)
+        if value is not None:
+            if name != "paper_state" and value < (0 if name in ("prior_episodes", "seed") else 1):
+                flag = "--" + name.replace("_", "-")
+                raise ValueError(
+                    f"{flag} {value}: must be {'0 or more' if name in ('prior_episodes', 'seed') else 'at least 1'}"
+                )
+            changes[name] = value
+    config = replace(config, **changes)
+    run_dir = Path(args.run_dir or f"runs/{config.label}-seed{config.seed}")
+    return config, run_dir
+
+
+def run(args: argparse.Namespace) -> int:
+    config, run_dir = _config(args)  # validates before anything heavy is imported
+    from sb3_toss.training import train
+
+    stages = f"{config.n_prior_episodes} prior + {config.episodes} main episodes"
+    print(
+        f"training {config.label}: {stages} x {config.episode_length} tosses, "
+        f"{config.n_envs} env(s), seed {config.seed} -> {run_dir}"
+    )
+    try:
+        train(
+            config,
+            run_dir,
+            resume=args.resume is not None,
+            progress_bar=not args.no_progress and sys.stderr.isatty(),
+        )
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: checkpoint in {run_dir / 'checkpoint'}; continue with "
+            f"sb3-toss train --resume {run_dir}",
+            file=sys.stderr,
+        )
+        raise
+    print(f"model: {run_dir / 'model.zip'}\nreward curve: {run_dir / 'reward_curve.png'}")
+    return 0
