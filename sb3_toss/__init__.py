@@ -2,6 +2,8 @@
 
 import gymnasium as gym
 
+from sb3_toss.bdqn import BranchingDQN
+
 __version__ = "0.1.0"
 
 # One registration loop, panda-gym style: ``gym.make("sb3_toss/Toss-v0")`` works after
@@ -10,4 +12,4 @@ for _env_id, _entry_point in (("sb3_toss/Toss-v0", "sb3_toss.envs.toss_env:TossE
     if _env_id not in gym.registry:
         gym.register(id=_env_id, entry_point=_entry_point, max_episode_steps=30)
 
-__all__ = ["__version__"]
+__all__ = ["BranchingDQN", "__version__"]
