@@ -88,7 +88,12 @@ def _config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     config, run_dir = _config(args)  # validates before anything heavy is imported
+    import torch as th
+
     from sb3_toss.training import train
+
+    # The networks are small: one thread is fastest and leaves the cores to the simulators.
+    th.set_num_threads(1)
 
     stages = f"{config.n_prior_episodes} prior + {config.episodes} main episodes"
     print(

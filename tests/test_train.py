@@ -1,0 +1,154 @@
+"""Training protocol, run folder, checkpoint/resume and the ``sb3-toss train`` command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_toss import BranchingDQN
+from sb3_toss.reward import RewardConfig
+from sb3_toss.training import TrainConfig, train
+
+TINY = TrainConfig(episodes=2, prior_episodes=1, episode_length=10, learning_starts=5,
+                   checkpoint_every=0)
+
+
+def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sb3_toss.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_config_round_trip(tmp_path):
+    config = replace(TINY, reward=RewardConfig(alpha=2.0), size_mm=(100.0, 50.0, 120.0))
+    config.save(tmp_path / "c.json")
+    assert TrainConfig.load(tmp_path / "c.json") == config
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"episodes": 0}, "episodes=0"),
+        ({"object_name": "O7"}, "O7"),
+        ({"gamma": 1.5}, "gamma=1.5"),
+        ({"size_mm": (100.0, -5.0, 20.0)}, "-5"),
+    ],
+)
+def test_config_rejects_bad_values(changes, message):
+    with pytest.raises(ValueError, match=message):
+        replace(TINY, **changes)
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        TrainConfig.load(tmp_path / "missing.json")
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not readable JSON"):
+        TrainConfig.load(tmp_path / "bad.json")
+    (tmp_path / "unknown.json").write_text(json.dumps({"episodez": 3}))
+    with pytest.raises(ValueError, match="episodez"):
+        TrainConfig.load(tmp_path / "unknown.json")
+
+
+def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
+    model = train(TINY, tmp_path, progress_bar=False)
+    for name in ("prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "config.json"):
+        assert (tmp_path / name).exists(), name
+    assert any((tmp_path / "tb").iterdir())
+    log = pd.read_csv(tmp_path / "rewards.csv")
+    assert (log["stage"] == "prior").sum() == 10
+    assert (log["stage"] == "main").sum() == 20
+    assert np.isfinite(log["reward"]).all()
+    assert TrainConfig.load(tmp_path / "config.json") == TINY
+    loaded = BranchingDQN.load(tmp_path / "model.zip")
+    obs = np.zeros((3, 6), dtype=np.float32)
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+
+
+def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == 7:
+                raise KeyboardInterrupt
+            return True
+
+    config = replace(TINY, prior_episodes=0)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, tmp_path, progress_bar=False, callback_factory=lambda s: [Interrupt()])
+    ckpt = tmp_path / "checkpoint"
+    state = json.loads((ckpt / "state.json").read_text())
+    assert state["stage"] == "main" and state["timesteps"] == 7
+    assert (ckpt / "replay_buffer.pkl").exists()
+    assert len(pd.read_csv(tmp_path / "rewards.csv")) == 7
+    model = train(config, tmp_path, resume=True, progress_bar=False)
+    assert model.num_timesteps == 20
+    # The buffer came back with the checkpoint: only the toss whose callback was
+    # interrupted, before SB3 stored it, is missing.
+    assert model.replay_buffer.size() == 19
+    assert len(pd.read_csv(tmp_path / "rewards.csv")) == 20
+    with pytest.raises(ValueError, match="finished"):
+        train(config, tmp_path, resume=True, progress_bar=False)
+
+
+def test_train_two_envs(tmp_path):
+    model = train(replace(TINY, n_envs=2, prior_episodes=0), tmp_path, progress_bar=False)
+    assert model.num_timesteps == 20
+    assert set(pd.read_csv(tmp_path / "rewards.csv")["env"]) == {0, 1}
+
+
+def test_cli_train_short_run(tmp_path):
+    out = _cli("train", "--object", "O2", "--episodes", "1", "--prior-episodes", "0",
+               "--run-dir", str(tmp_path / "run"), "--no-progress")
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "run" / "model.zip").exists()
+    assert (tmp_path / "run" / "reward_curve.png").exists()
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--object", "O9"], "O9"),
+        (["--episodes", "-3"], "-3"),
+        (["--resume", "/nonexistent/run"], "/nonexistent/run"),
+        (["--config", "/nonexistent/config.json"], "/nonexistent/config.json"),
+        (["--size", "100", "0", "50"], "0"),
+    ],
+)
+def test_cli_train_bad_arguments(args, needle):
+    out = _cli("train", *args)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], out.stderr
+
+
+@pytest.mark.slow
+def test_short_training_beats_random(tmp_path):
+    """A short run's mean reward over its last tosses beats random actions' mean."""
+    from sb3_toss.envs.toss_env import TossEnv
+
+    config = replace(TrainConfig(), episodes=60, prior_episodes=6, seed=3)
+    model = train(config, tmp_path, progress_bar=False)
+    env = TossEnv(object_name=config.object_name)
+    rng_env = TossEnv(object_name=config.object_name)
+    obs, _ = env.reset(seed=123)
+    rng_env.reset(seed=123)
+    rng_env.action_space.seed(123)
+    learned, random = [], []
+    for _ in range(150):
+        action, _ = model.predict(obs, deterministic=True)
+        obs, r, _, trunc, _ = env.step(action)
+        learned.append(r)
+        random.append(rng_env.step(rng_env.action_space.sample())[1])
+        if trunc:
+            obs, _ = env.reset()
+            rng_env.reset()
+    assert np.mean(learned) > np.mean(random) + 0.5, (np.mean(learned), np.mean(random))
