@@ -1,0 +1,533 @@
+import json
+import subprocess
+import sys
+import textwrap
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from torch.nn import functional as F
+
+from sb3_toss.bdqn import BranchingDQN, BranchingDQNPolicy, BranchingQNetwork, MlpPolicy
+from sb3_toss.bdqn.policies import dueling_aggregate
+
+SMALL_NVEC = (3, 4, 2)
+LEARN_NVEC = (5, 4, 3, 6, 2, 7)
+TOSS_NVEC = (28, 22, 16, 21, 15, 18)
+
+
+class IdentityMultiDiscreteEnv(gym.Env):
+    """
+    The observation is a one-hot code of a target sub-action per factor; the reward is the
+    fraction of factors whose sub-action equals its target.
+    """
+
+    def __init__(
+        self,
+        nvec: tuple[int, ...] = SMALL_NVEC,
+        ep_length: int = 1,
+        start: tuple[int, ...] | None = None,
+    ) -> None:
+        self.nvec = np.asarray(nvec, dtype=np.int64)
+        self.start = np.zeros_like(self.nvec) if start is None else np.asarray(start, np.int64)
+        self.action_space = spaces.MultiDiscrete(self.nvec, start=self.start)
+        self.observation_space = spaces.Box(0.0, 1.0, (int(self.nvec.sum()),), np.float32)
+        self.ep_length = ep_length
+        self._t = 0
+        self.target = self.start.copy()
+
+    def observe(self, targets: np.ndarray) -> np.ndarray:
+        """One-hot observations for targets of shape (n_factors,) or (batch, n_factors)."""
+        targets = np.atleast_2d(targets) - self.start
+        obs = np.zeros((len(targets), int(self.nvec.sum())), dtype=np.float32)
+        offsets = np.concatenate([[0], np.cumsum(self.nvec)[:-1]])
+        obs[np.arange(len(targets))[:, None], offsets + targets] = 1.0
+        return obs
+
+    def sample_targets(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return self.start + rng.integers(self.nvec, size=(n, len(self.nvec)))
+
+    def _new_obs(self) -> np.ndarray:
+        self.target = self.sample_targets(1, self.np_random)[0]
+        return self.observe(self.target)[0]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._new_obs(), {}
+
+    def step(self, action):
+        reward = float(np.mean(np.asarray(action) == self.target))
+        self._t += 1
+        return self._new_obs(), reward, self._t >= self.ep_length, False, {}
+
+
+def small_model(env=None, **kwargs) -> BranchingDQN:
+    params = dict(
+        learning_starts=50,
+        buffer_size=2_000,
+        target_update_interval=100,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=0,
+        device="cpu",
+    )
+    if "policy_kwargs" in kwargs:
+        params["policy_kwargs"].update(kwargs.pop("policy_kwargs"))
+    params.update(kwargs)
+    if env is None:
+        env = IdentityMultiDiscreteEnv(ep_length=5)
+    return BranchingDQN("MlpPolicy", env, **params)
+
+
+def fixed_obs(n: int = 16, nvec=SMALL_NVEC, seed: int = 123) -> np.ndarray:
+    env = IdentityMultiDiscreteEnv(nvec)
+    return env.observe(env.sample_targets(n, np.random.default_rng(seed)))
+
+
+def assert_valid_actions(actions: np.ndarray, space: spaces.MultiDiscrete) -> None:
+    assert actions.dtype == np.int64
+    assert np.all(actions >= space.start)
+    assert np.all(actions < space.start + space.nvec)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"policy_kwargs": {"dueling": True}},
+        {"td_target": "independent"},
+        {"branch_exploration": "independent"},
+        {"policy_kwargs": {"dueling": True}, "td_target": "independent", "n_steps": 3},
+    ],
+)
+def test_run(kwargs):
+    model = small_model(**kwargs)
+    model.learn(300)
+    assert model._n_updates > 0
+    actions, _ = model.predict(fixed_obs(), deterministic=True)
+    assert actions.shape == (16, len(SMALL_NVEC))
+    assert_valid_actions(actions, model.action_space)
+    if kwargs.get("policy_kwargs", {}).get("dueling"):
+        assert model.q_net.value_head is not None
+    else:
+        assert model.q_net.value_head is None
+
+
+def test_defaults_are_the_papers():
+    model = BranchingDQN("MlpPolicy", IdentityMultiDiscreteEnv(TOSS_NVEC), device="cpu")
+    assert model.learning_rate == 1e-3
+    assert model.batch_size == 64
+    assert model.gamma == 0.8
+    assert model.q_net.net_arch == [256, 256]
+    assert [m.out_features for m in model.q_net.torso if isinstance(m, th.nn.Linear)] == [256, 256]
+    assert isinstance(model.q_net.torso[1], th.nn.ReLU)
+    assert model.q_net.heads.out_features == sum(TOSS_NVEC) == 120
+    assert model.td_target == "mean"
+    assert model.branch_exploration == "joint"
+    # Linear decay over the whole run: halfway through, epsilon is halfway.
+    assert model.exploration_schedule(1.0) == pytest.approx(0.95)
+    assert model.exploration_schedule(0.5) == pytest.approx(0.5)
+    assert model.exploration_schedule(0.0) == pytest.approx(0.05)
+    q = model.q_net(model.policy.obs_to_tensor(fixed_obs(3, TOSS_NVEC))[0])
+    assert q.shape == (3, 6, 28)
+    # Padding beyond nvec[d] is -inf so it never wins an argmax.
+    assert th.isneginf(q[:, 5, 18:]).all() and th.isfinite(q[:, 5, :18]).all()
+    assert MlpPolicy is BranchingDQNPolicy and isinstance(model.policy, BranchingDQNPolicy)
+    assert isinstance(model.q_net, BranchingQNetwork)
+
+
+def test_predict_shapes_and_bounds():
+    env = IdentityMultiDiscreteEnv((3, 4, 2), start=(1, -2, 5))
+    model = small_model(env)
+    obs = env.observe(np.array([2, 0, 6]))[0]
+    for deterministic in (True, False):
+        model.exploration_rate = 1.0
+        single, _ = model.predict(obs, deterministic=deterministic)
+        assert single.shape == (3,)
+        assert_valid_actions(single, env.action_space)
+        batch, _ = model.predict(np.stack([obs] * 7), deterministic=deterministic)
+        assert batch.shape == (7, 3)
+        assert_valid_actions(batch, env.action_space)
+    # Training with a non-zero start must map stored actions back to the right columns.
+    model.learn(200)
+    actions, _ = model.predict(np.stack([obs] * 50), deterministic=False)
+    assert_valid_actions(actions, env.action_space)
+
+
+def test_exploration_modes():
+    nvec = (4, 5, 6)
+    obs = np.repeat(fixed_obs(1, nvec), 4000, axis=0)
+    n = len(nvec)
+    joint = small_model(IdentityMultiDiscreteEnv(nvec))
+    independent = small_model(IdentityMultiDiscreteEnv(nvec), branch_exploration="independent")
+    for model in (joint, independent):
+        greedy, _ = model.predict(obs[:1], deterministic=True)
+        model.exploration_rate = 0.0
+        assert np.array_equal(
+            model.predict(obs, deterministic=False)[0], np.repeat(greedy, 4000, 0)
+        )
+        model.exploration_rate = 0.5
+        assert np.array_equal(model.predict(obs, deterministic=True)[0], np.repeat(greedy, 4000, 0))
+
+    eps = 0.5
+    # joint: the whole action is greedy with prob (1 - eps) + eps * prod(1/n)
+    actions, _ = joint.predict(obs, deterministic=False)
+    greedy, _ = joint.predict(obs[:1], deterministic=True)
+    all_greedy = np.all(actions == greedy, axis=1).mean()
+    assert all_greedy == pytest.approx((1 - eps) + eps / np.prod(nvec), abs=0.04)
+    # independent: each branch is greedy with prob (1 - eps) + eps / n_d, independently
+    actions, _ = independent.predict(obs, deterministic=False)
+    greedy, _ = independent.predict(obs[:1], deterministic=True)
+    per_branch = (actions == greedy).mean(axis=0)
+    expected = (1 - eps) + eps / np.asarray(nvec)
+    np.testing.assert_allclose(per_branch, expected, atol=0.04)
+    all_greedy = np.all(actions == greedy, axis=1).mean()
+    assert all_greedy == pytest.approx(np.prod(expected), abs=0.04)
+    assert n == actions.shape[1]
+
+
+class RecordCallback(BaseCallback):
+    """Records epsilon and actions at every step and the loss of every training round."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.eps: list[float] = []
+        self.actions: list[np.ndarray] = []
+        self.losses: list[float] = []
+
+    def _on_rollout_start(self) -> None:
+        # Runs after the previous train() and before this rollout's logger dump.
+        loss = self.model.logger.name_to_value.get("train/loss")
+        if loss is not None:
+            self.losses.append(float(loss))
+
+    def _on_step(self) -> bool:
+        self.eps.append(self.model.exploration_rate)
+        self.actions.append(self.locals["actions"].copy())
+        return True
+
+
+class GreedyRecordCallback(BaseCallback):
+    """Records epsilon, the action taken and the greedy action for the same observation."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.eps: list[float] = []
+        self.taken_greedy: list[bool] = []
+
+    def _on_step(self) -> bool:
+        self.eps.append(self.model.exploration_rate)
+        # _last_obs is still the observation the action was chosen for, and no training has
+        # happened in between, so this is the greedy action the policy had at that moment.
+        greedy, _ = self.model.predict(self.model._last_obs, deterministic=True)
+        self.taken_greedy.append(bool(np.all(self.locals["actions"] == greedy)))
+        return True
+
+
+def test_exploration_follows_epsilon_during_learn():
+    model = small_model(exploration_initial_eps=0.9, exploration_final_eps=0.1, buffer_size=1000)
+    record = GreedyRecordCallback()
+    model.learn(1000, callback=record)
+    eps = np.array(record.eps)
+    # The callback of step k sees epsilon after k - 1 steps (it is updated after callbacks).
+    np.testing.assert_allclose(eps[1:], 0.9 - 0.8 * np.arange(1, 1000) / 1000, atol=1e-6)
+    after_warmup = slice(model.learning_starts, None)
+    non_greedy = 1.0 - np.mean(record.taken_greedy[after_warmup])
+    # A random joint action is greedy by chance with probability 1 / prod(nvec).
+    expected = np.mean(eps[after_warmup]) * (1 - 1 / np.prod(SMALL_NVEC))
+    assert non_greedy == pytest.approx(expected, abs=0.05)
+
+
+def test_rejects_other_action_spaces():
+    class AnyActionEnv(IdentityMultiDiscreteEnv):
+        def __init__(self, action_space):
+            super().__init__()
+            self.action_space = action_space
+
+    with pytest.raises(TypeError, match=r"needs a MultiDiscrete action space, got Discrete\(4\)"):
+        BranchingDQN("MlpPolicy", AnyActionEnv(spaces.Discrete(4)))
+    with pytest.raises(TypeError, match=r"needs a MultiDiscrete action space, got Box\(") as err:
+        BranchingDQN("MlpPolicy", AnyActionEnv(spaces.Box(-1, 1, (3,))))
+    assert str(err.value).startswith("BranchingDQN needs a MultiDiscrete action space")
+    with pytest.raises(TypeError, match="got MultiBinary"):
+        BranchingDQN("MlpPolicy", DummyVecEnv([lambda: AnyActionEnv(spaces.MultiBinary(3))]))
+    with pytest.raises(ValueError, match="1-D nvec"):
+        BranchingDQN("MlpPolicy", AnyActionEnv(spaces.MultiDiscrete([[2, 3], [4, 5]])))
+    with pytest.raises(TypeError, match=r"got Discrete\(2\)"):
+        BranchingDQN("MlpPolicy", "CartPole-v1")
+
+
+def test_rejects_invalid_options():
+    with pytest.raises(ValueError, match="'max'"):
+        small_model(td_target="max")
+    with pytest.raises(ValueError, match="'per_factor'"):
+        small_model(branch_exploration="per_factor")
+
+
+def test_dueling_aggregate_by_hand():
+    value = th.tensor([[1.0], [2.0]])
+    # nvec (2, 3): row 0 has advantage means 2 and 3, row 1 has 0 and 1
+    advantages = th.tensor([[1.0, 3.0, 0.0, 3.0, 6.0], [0.0, 0.0, 1.0, 1.0, 1.0]])
+    branch_index = th.tensor([0, 0, 1, 1, 1])
+    q = dueling_aggregate(value, advantages, branch_index, th.tensor([2, 3]))
+    expected = th.tensor([[0.0, 2.0, -2.0, 1.0, 4.0], [2.0, 2.0, 2.0, 2.0, 2.0]])
+    th.testing.assert_close(q, expected)
+
+
+def test_dueling_network_with_hand_set_weights():
+    obs_space = spaces.Box(-10, 10, (2,), np.float32)
+    policy = BranchingDQNPolicy(
+        obs_space, spaces.MultiDiscrete([2, 3]), lambda _: 1e-3, net_arch=[], dueling=True
+    )
+    q_net = policy.q_net
+    with th.no_grad():
+        # A = W x + b on x = (x0, x1); V = x0 - x1 + 0.5
+        q_net.heads.weight.copy_(
+            th.tensor([[1.0, 0.0], [0.0, 1.0], [2.0, 0.0], [0.0, 0.0], [-1.0, 1.0]])
+        )
+        q_net.heads.bias.copy_(th.tensor([0.0, 0.0, 0.0, 3.0, 0.0]))
+        q_net.value_head.weight.copy_(th.tensor([[1.0, -1.0]]))
+        q_net.value_head.bias.copy_(th.tensor([0.5]))
+    obs = th.tensor([[1.0, 2.0]])
+    # A_0 = (1, 2), mean 1.5; A_1 = (2, 3, 1), mean 2; V = -0.5
+    # Q_0 = -0.5 + (-0.5, 0.5) = (-1, 0); Q_1 = -0.5 + (0, 1, -1) = (-0.5, 0.5, -1.5)
+    q = q_net(obs)
+    expected = th.tensor([[[-1.0, 0.0, -th.inf], [-0.5, 0.5, -1.5]]])
+    th.testing.assert_close(q, expected)
+    assert policy._predict(obs).tolist() == [[1, 1]]
+    # Without dueling the heads are plain Q-values: Q_0 = (1, 2), Q_1 = (2, 3, 1).
+    q_net.value_head = None
+    th.testing.assert_close(q_net(obs), th.tensor([[[1.0, 2.0, -th.inf], [2.0, 3.0, 1.0]]]))
+
+
+def reference_loss(model: BranchingDQN, obs, action, reward, next_obs, done) -> float:
+    """The BDQ loss with an explicit loop over branches, for one transition."""
+    nvec = model.action_space.nvec
+    edges = np.concatenate([[0], np.cumsum(nvec)])
+    with th.no_grad():
+        q = model.q_net.q_values_flat(th.as_tensor(obs[None]))[0]
+        q_next = model.q_net.q_values_flat(th.as_tensor(next_obs[None]))[0]
+        q_next_target = model.q_net_target.q_values_flat(th.as_tensor(next_obs[None]))[0]
+    current, bootstrap = [], []
+    for d in range(len(nvec)):
+        branch = slice(edges[d], edges[d + 1])
+        best = int(q_next[branch].argmax())
+        bootstrap.append(float(q_next_target[branch][best]))
+        current.append(float(q[branch][action[d]]))
+    if model.td_target == "mean":
+        targets = [reward + model.gamma * (1 - done) * np.mean(bootstrap)] * len(nvec)
+    else:
+        targets = [reward + model.gamma * (1 - done) * b for b in bootstrap]
+    return float(F.smooth_l1_loss(th.tensor(current), th.tensor(targets, dtype=th.float32)))
+
+
+@pytest.mark.parametrize("td_target", ["mean", "independent"])
+def test_td_target_against_loop(td_target):
+    env = IdentityMultiDiscreteEnv((3, 4, 2))
+    model = small_model(env, td_target=td_target, gamma=0.9, learning_rate=0.0)
+    with th.no_grad():
+        # Target net differs from the online net, so double-Q and plain max disagree. Kept
+        # small so TD errors stay in Huber's quadratic part, where the two targets differ.
+        for param in model.q_net_target.parameters():
+            param.add_(th.randn_like(param) * 0.1)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    obs, next_obs = fixed_obs(2)
+    action, reward = np.array([2, 1, 0]), 0.25
+    # One transition in the buffer, so every sample of the batch is that transition.
+    model.replay_buffer.add(
+        obs[None], next_obs[None], action[None], np.array([reward]), np.array([0.0]), [{}]
+    )
+    expected = reference_loss(model, obs, action, reward, next_obs, 0.0)
+    model.train(gradient_steps=1, batch_size=8)
+    assert model.logger.name_to_value["train/loss"] == pytest.approx(expected, rel=1e-5)
+    # The comparison has to tell the two targets apart.
+    model.td_target = "independent" if td_target == "mean" else "mean"
+    other = reference_loss(model, obs, action, reward, next_obs, 0.0)
+    assert abs(other - expected) > 1e-3 * expected
+
+
+def test_learns_identity_task():
+    env = IdentityMultiDiscreteEnv(LEARN_NVEC)
+    # Tuned for speed on this one-step task (seeds 0-4 all reach >= 97.5 %): a wide single
+    # layer suits one-hot inputs, and fewer updates per step beat more on these noisy rewards.
+    model = BranchingDQN(
+        "MlpPolicy",
+        env,
+        learning_rate=1e-3,
+        gamma=0.0,
+        learning_starts=200,
+        buffer_size=5_000,
+        exploration_initial_eps=1.0,
+        exploration_fraction=0.5,
+        exploration_final_eps=0.05,
+        train_freq=4,
+        target_update_interval=100,
+        policy_kwargs=dict(net_arch=[256]),
+        seed=0,
+        device="cpu",
+    )
+    rng = np.random.default_rng(7)
+    targets = env.sample_targets(2000, rng)
+    obs = env.observe(targets)
+    random_actions = env.sample_targets(2000, rng)
+    chance = np.mean(1.0 / np.asarray(LEARN_NVEC))
+    assert (random_actions == targets).mean() == pytest.approx(chance, abs=0.02)
+    model.learn(4000)
+    actions, _ = model.predict(obs, deterministic=True)
+    accuracy = (actions == targets).mean()
+    assert accuracy >= 0.95, accuracy
+
+
+def test_save_load(tmp_path):
+    model = small_model(policy_kwargs={"dueling": True}, td_target="independent")
+    model.learn(200)
+    obs = fixed_obs()
+    before, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "bdqn.zip")
+
+    env = IdentityMultiDiscreteEnv(ep_length=5)
+    loaded = BranchingDQN.load(tmp_path / "bdqn.zip", env=env, device="cpu")
+    after, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(before, after)
+    assert loaded.td_target == "independent" and loaded.q_net.value_head is not None
+    for p, q in zip(model.policy.parameters(), loaded.policy.parameters(), strict=True):
+        th.testing.assert_close(p, q)
+    n_updates = loaded._n_updates
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded._n_updates > n_updates
+    no_env = BranchingDQN.load(tmp_path / "bdqn.zip", device="cpu")
+    np.testing.assert_array_equal(no_env.predict(obs, deterministic=True)[0], before)
+
+
+def test_load_in_fresh_process(tmp_path):
+    model = small_model()
+    model.learn(200)
+    obs = fixed_obs()
+    np.save(tmp_path / "obs.npy", obs)
+    model.save(tmp_path / "bdqn.zip")
+    expected, _ = model.predict(obs, deterministic=True)
+
+    code = textwrap.dedent(
+        f"""
+        import json, sys
+        import gymnasium as gym
+        import numpy as np
+        from gymnasium import spaces
+        import stable_baselines3
+        from sb3_toss.bdqn import BranchingDQN
+
+        class Env(gym.Env):
+            observation_space = spaces.Box(0.0, 1.0, ({sum(SMALL_NVEC)},), np.float32)
+            action_space = spaces.MultiDiscrete({list(SMALL_NVEC)})
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                return self.observation_space.sample(), {{}}
+
+            def step(self, action):
+                return self.observation_space.sample(), 0.0, True, False, {{}}
+
+        path = {str(tmp_path / "bdqn.zip")!r}
+        obs = np.load({str(tmp_path / "obs.npy")!r})
+        model = BranchingDQN.load(path, env=Env(), device="cpu")
+        actions, _ = model.predict(obs, deterministic=True)
+        model.learn(60, reset_num_timesteps=False)
+        assert "tests" not in sys.modules and "test_bdqn" not in sys.modules
+        print(json.dumps({{"actions": actions.tolist(), "dtype": str(actions.dtype)}}))
+        """
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert result.returncode == 0, result.stderr
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert out["dtype"] == "int64"
+    np.testing.assert_array_equal(np.array(out["actions"]), expected)
+
+
+def test_dummy_vec_env():
+    vec_env = make_vec_env(lambda: IdentityMultiDiscreteEnv(ep_length=5), n_envs=2, seed=0)
+    model = small_model(vec_env)
+    model.learn(300)
+    assert model.num_timesteps == 300
+    obs = vec_env.reset()
+    actions, _ = model.predict(obs, deterministic=False)
+    assert actions.shape == (2, len(SMALL_NVEC))
+    assert_valid_actions(actions, model.action_space)
+    vec_env.step(actions)
+
+
+def test_subproc_vec_env():
+    # fork: the child needs the env class from this test module, which a fresh
+    # (forkserver/spawn) interpreter could not import.
+    vec_env = make_vec_env(
+        IdentityMultiDiscreteEnv,
+        n_envs=2,
+        seed=0,
+        env_kwargs=dict(ep_length=5),
+        vec_env_cls=SubprocVecEnv,
+        vec_env_kwargs=dict(start_method="fork"),
+    )
+    try:
+        model = small_model(vec_env)
+        model.learn(200)
+        actions, _ = model.predict(vec_env.reset(), deterministic=True)
+        assert actions.shape == (2, len(SMALL_NVEC))
+        mean_reward, _ = evaluate_policy(model, vec_env, n_eval_episodes=4)
+        assert 0.0 <= mean_reward <= 5.0
+    finally:
+        vec_env.close()
+
+
+def train_and_record(seed: int) -> tuple[RecordCallback, dict[str, th.Tensor]]:
+    model = small_model(seed=seed, policy_kwargs={"dueling": True})
+    record = RecordCallback()
+    model.learn(300, callback=record)
+    return record, {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+
+def test_determinism():
+    first, params_first = train_and_record(0)
+    second, params_second = train_and_record(0)
+    other, params_other = train_and_record(1)
+    assert len(first.losses) > 100
+    assert first.losses == second.losses
+    np.testing.assert_array_equal(np.array(first.actions), np.array(second.actions))
+    for key, value in params_first.items():
+        th.testing.assert_close(value, params_second[key], rtol=0, atol=0)
+    # The check above has to be able to fail: another seed gives other losses.
+    assert first.losses != other.losses
+    assert not th.equal(params_first["q_net.heads.weight"], params_other["q_net.heads.weight"])
+
+
+def test_callbacks_and_evaluate_policy(tmp_path):
+    model = small_model()
+    eval_env = Monitor(IdentityMultiDiscreteEnv(ep_length=5))
+    eval_callback = EvalCallback(
+        eval_env, n_eval_episodes=3, eval_freq=100, log_path=str(tmp_path / "eval"), verbose=0
+    )
+    checkpoint = CheckpointCallback(
+        save_freq=100, save_path=str(tmp_path / "ckpt"), name_prefix="m"
+    )
+    model.learn(300, callback=[eval_callback, checkpoint])
+    assert eval_callback.n_calls == 300
+    evaluations = np.load(tmp_path / "eval" / "evaluations.npz")
+    assert evaluations["results"].shape == (3, 3)
+    saved = sorted(p.name for p in (tmp_path / "ckpt").iterdir())
+    assert saved == ["m_100_steps.zip", "m_200_steps.zip", "m_300_steps.zip"]
+    restored = BranchingDQN.load(tmp_path / "ckpt" / "m_300_steps.zip", device="cpu")
+    obs = fixed_obs()
+    np.testing.assert_array_equal(
+        restored.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+    mean_reward, std_reward = evaluate_policy(model, eval_env, n_eval_episodes=5)
+    # ep_length 5, reward in [0, 1] per step
+    assert 0.0 <= mean_reward <= 5.0 and std_reward >= 0.0
