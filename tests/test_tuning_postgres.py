@@ -102,7 +102,7 @@ def test_killed_worker_trial_is_failed_then_retried(pg_url, tmp_path):
     name = "killed-worker"
     study = _study(pg_url, name)
     n_trials = 5
-    objective = SleepyQuadratic(str(tmp_path), 1.5)
+    objective = SleepyQuadratic(str(tmp_path), 1.0)
     ctx = multiprocessing.get_context("spawn")
     victim, survivor = (
         ctx.Process(target=_worker_entry, args=(_spec(pg_url, name, n_trials), objective, i))
