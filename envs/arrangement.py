@@ -23,6 +23,7 @@ before the next placement (every box back in its slot) and repair time is not co
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_toss.determinator import EnvironmentOutcome
+from sb3_toss.determinator import EnvironmentOutcome, PolicyScore, score_policy_patterns
 from sb3_toss.objects import BoxObject, get_object, nearest_trained
 from sb3_toss.outcome import TossOutcome
 from sb3_toss.patterns import ALL_CPATTERNS, CPattern, scene_for_pattern
@@ -274,6 +275,12 @@ def _worker_trial(args: tuple[str, frozenset[CPattern], int, int]) -> list[dict[
     return arrangement_trial(_worker_simulator(obj_name), tossed, seed, trial)
 
 
+def _pool(n_jobs: int, spec: WorkerSpec) -> ProcessPoolExecutor:
+    # Spawned, not forked: a forked child of a process that has run torch can deadlock.
+    ctx = multiprocessing.get_context("spawn")
+    return ProcessPoolExecutor(n_jobs, mp_context=ctx, initializer=_worker_init, initargs=(spec,))
+
+
 def _progress(iterable: Iterable, total: int, desc: str, show: bool) -> Iterable:
     if not show:
         return iterable
@@ -304,7 +311,7 @@ def run_tasks(
         return list(_progress(it, len(tasks), desc, progress))
     if spec is None:
         raise ValueError("run_tasks with n_jobs > 1 needs a WorkerSpec")
-    with ProcessPoolExecutor(n_jobs, initializer=_worker_init, initargs=(spec,)) as pool:
+    with _pool(n_jobs, spec) as pool:
         it = pool.map(_worker_task, tasks, chunksize=4)
         return list(_progress(it, len(tasks), desc, progress))
 
@@ -441,6 +448,32 @@ def run_trials(
     else:
         if spec is None:
             raise ValueError("run_trials with n_jobs > 1 needs a WorkerSpec")
-        with ProcessPoolExecutor(n_jobs, initializer=_worker_init, initargs=(spec,)) as pool:
+        with _pool(n_jobs, spec) as pool:
             batches = list(_progress(pool.map(_worker_trial, args), trials, desc, progress))
     return [row for batch in batches for row in batch]
+
+
+def evaluate_policy_patterns(
+    obj_name: str,
+    envs: Sequence[EvalEnvironment],
+    seeds: Sequence[int],
+    policies: Sequence[frozenset[CPattern]],
+    spacing: float,
+    simulators: dict[str, Callable[[EvalEnvironment, str, int], TossOutcome]] | None = None,
+    spec: WorkerSpec | None = None,
+    n_jobs: int = 1,
+    progress: bool = False,
+) -> tuple[list[tuple[str, EvalEnvironment, str, int]], list[TossOutcome], list[PolicyScore]]:
+    """The Task Determinator's search: simulate each (environment, mode, seed) once, then
+    score every policy pattern from those outcomes.
+
+    :return: ``(tasks, outcomes, scores)``; ``len(tasks) == len(envs) * 2 * len(seeds)``
+    """
+    tasks = [(obj_name, env, mode, seed) for seed in seeds for env in envs for mode in MODES]
+    outcomes = run_tasks(tasks, simulators, spec, n_jobs, progress, "evaluating")
+    by_key = {
+        (env.env_id, mode, seed): out
+        for (_, env, mode, seed), out in zip(tasks, outcomes, strict=True)
+    }
+    scores = score_policy_patterns(environment_outcomes(envs, seeds, by_key, spacing), policies)
+    return tasks, outcomes, scores
