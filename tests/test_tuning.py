@@ -331,8 +331,11 @@ def test_cli_tune_end_to_end_with_the_real_objective(tmp_path):
         assert len(trial.intermediate_values) == 2  # after each of the 2 main episodes
         assert (Path(trial.user_attrs["run_dir"]) / "model.zip").exists()
     assert study.trials[0].params == paper_params()
-    for name in ("trials.csv", "history.png", "importance.png"):
+    for name in ("trials.csv", "history.png"):
         assert (study_dir / name).exists()
+    # Parameter importance needs two different scores (tiny budgets may tie).
+    distinct = len({t.value for t in study.trials}) == 2
+    assert (study_dir / "importance.png").exists() == distinct
     best = _cli("--best", "--study-dir", str(study_dir))
     assert best.returncode == 0, best.stderr
     assert TrainConfig.load(study_dir / "best_config.json").reward == reward_from_params(

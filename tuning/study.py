@@ -486,3 +486,13 @@ def describe_best(config: TrainConfig, trial) -> str:
         if name in trial.params:
             lines.append(f"  {name:<15} {getattr(config, name):.6g}")
     return "\n".join(lines)
+
+
+def paper_reference(study) -> str | None:
+    """One line on the paper's parameters in this study (trial 0 of a new study), if run."""
+    for t in study.get_trials(deepcopy=False):
+        if t.user_attrs.get("paper_defaults") and t.state.name == "COMPLETE":
+            rate = t.user_attrs.get("success_rate")
+            extra = f", landing success {rate:.3f}" if rate is not None else ""
+            return f"paper's parameters (trial {t.number}): mean f1 {t.value:.4f}{extra}"
+    return None

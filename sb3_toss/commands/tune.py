@@ -188,6 +188,7 @@ def _best(args: argparse.Namespace, study_name: str, study_dir: Path, url: str) 
         export_results,
         load_study,
         open_storage,
+        paper_reference,
     )
 
     storage = open_storage(url, args.heartbeat_interval, args.grace_period, args.max_retry)
@@ -198,6 +199,15 @@ def _best(args: argparse.Namespace, study_name: str, study_dir: Path, url: str) 
     config.save(out)
     written = export_results(study, study_dir)
     print(describe_best(config, trial))
+    reference = paper_reference(study)
+    if reference:
+        print(reference + " -- same budget, same evaluation set")
+    b = study.user_attrs.get("sb3_toss_settings", {}).get("base", {})
+    if b:
+        print(
+            f"tuned on {b['episodes']} main episodes x {b['episode_length']} tosses; the config "
+            "carries the paper's budget (override with sb3-toss train --episodes)"
+        )
     print(f"config: {out}  (sb3-toss train --config {out})")
     print("results: " + ", ".join(str(p) for p in written))
     return 0
