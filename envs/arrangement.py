@@ -335,8 +335,15 @@ def environment_outcomes(
     seeds: Sequence[int],
     outcomes: dict[tuple[int, str, int], TossOutcome],
     spacing: float,
+    retry_failed: bool = False,
 ) -> list[EnvironmentOutcome]:
-    """One :class:`EnvironmentOutcome` per (environment, seed) from the PP and PT outcomes."""
+    """One :class:`EnvironmentOutcome` per (environment, seed) from the PP and PT outcomes.
+
+    :param retry_failed: charge a failed toss the time of the PP that has to follow it (the
+        box must still reach its slot). SPEC's f2 counts motion time only (False): then a toss
+        never lowers f1 + f2 (f1 loses at most 1/N, f2 gains 1/N) and all-PT always wins;
+        with the retry a toss pays off only where it succeeds about half the time or more.
+    """
     result = []
     for seed in seeds:
         for env in envs:
@@ -348,7 +355,8 @@ def environment_outcomes(
                     pp_distance=placement_distance(pp),
                     pp_time=pp.motion_time,
                     pt_distance=placement_distance(pt),
-                    pt_time=pt.motion_time,
+                    pt_time=pt.motion_time
+                    + (pp.motion_time if retry_failed and not pt.in_slot else 0.0),
                     spacing=spacing,
                 )
             )
@@ -463,6 +471,7 @@ def evaluate_policy_patterns(
     spec: WorkerSpec | None = None,
     n_jobs: int = 1,
     progress: bool = False,
+    retry_failed: bool = False,
 ) -> tuple[list[tuple[str, EvalEnvironment, str, int]], list[TossOutcome], list[PolicyScore]]:
     """The Task Determinator's search: simulate each (environment, mode, seed) once, then
     score every policy pattern from those outcomes.
@@ -475,5 +484,6 @@ def evaluate_policy_patterns(
         (env.env_id, mode, seed): out
         for (_, env, mode, seed), out in zip(tasks, outcomes, strict=True)
     }
-    scores = score_policy_patterns(environment_outcomes(envs, seeds, by_key, spacing), policies)
+    env_outcomes = environment_outcomes(envs, seeds, by_key, spacing, retry_failed)
+    scores = score_policy_patterns(env_outcomes, policies)
     return tasks, outcomes, scores

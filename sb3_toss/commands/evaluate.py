@@ -32,6 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="PT success table for the ranking: 'paper' or a pt-table CSV (pattern,rate)",
     )
     p.add_argument("--seeds", type=int, default=1, help="repetitions per environment (grasps)")
+    p.add_argument(
+        "--retry-failed",
+        action="store_true",
+        help="charge a failed toss the time of the PP that must follow it (f2)",
+    )
     p.add_argument("--out", default="evaluate.csv", help="scores per policy pattern (CSV)")
     p.add_argument("--raw", default=None, help="CSV of every simulation (optional)")
     p.add_argument("--plot", default="evaluate.png", help="bar chart like Fig. 5b (PNG)")
@@ -120,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
             WorkerSpec(paths),
             args.n_jobs,
             not args.no_progress,
+            args.retry_failed,
         )
     finally:
         if sim is not None:
