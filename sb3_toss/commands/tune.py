@@ -21,6 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--n-trials",
+        metavar="N",
         type=int,
         default=None,
         help="finished trials the study should have (a stopped study resumes up to it)",
@@ -32,35 +33,45 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--storage",
+        metavar="URL",
         default=None,
         help="SQLAlchemy URL of the study (default sqlite:///<study-dir>/study.db); "
         "postgresql://user:password@host:5432/db lets workers on many machines join",
     )
-    p.add_argument("--study-name", default=None, help="study name (toss-<object>)")
+    p.add_argument("--study-name", metavar="NAME", default=None, help="study name (toss-<object>)")
     p.add_argument(
         "--study-dir",
+        metavar="DIR",
         default=None,
         help="folder for trial runs, trials.csv and plots (studies/<study-name>)",
     )
-    p.add_argument("--n-jobs", type=int, default=1, help="worker processes on this machine (1)")
-    p.add_argument("--object", default=None, help="object to tune for (O1)")
     p.add_argument(
-        "--config", default=None, help="base training config (JSON) the trials start from"
+        "--n-jobs", metavar="N", type=int, default=1, help="worker processes on this machine (1)"
+    )
+    p.add_argument("--object", metavar="NAME", default=None, help="object to tune for (O1)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        help="base training config (JSON) the trials start from",
     )
     p.add_argument(
         "--episodes",
+        metavar="E",
         type=int,
         default=None,
         help=f"main-stage episodes per trial ({TINY['episodes']})",
     )
     p.add_argument(
         "--prior-episodes",
+        metavar="P",
         type=int,
         default=None,
         help=f"prior-knowledge episodes per trial ({TINY['prior_episodes']})",
     )
     p.add_argument(
         "--episode-length",
+        metavar="L",
         type=int,
         default=None,
         help=f"tosses per episode ({TINY['episode_length']})",
@@ -73,40 +84,53 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--seed",
+        metavar="S",
         type=int,
         default=None,
         help="sampler seed (worker k uses seed+k; give each machine its own); default random",
     )
     p.add_argument(
         "--eval-every",
+        metavar="K",
         type=int,
         default=None,
         help="main-stage tosses between intermediate scores for the pruner (about 4 per trial)",
     )
     p.add_argument(
-        "--eval-cases", type=int, default=None, help="size of the fixed evaluation set (24)"
+        "--eval-cases",
+        metavar="N",
+        type=int,
+        default=None,
+        help="size of the fixed evaluation set (24)",
     )
     p.add_argument("--pruner", choices=("median", "none"), default="median", help="(median)")
     p.add_argument(
         "--n-startup-trials",
+        metavar="N",
         type=int,
         default=5,
         help="trials before the median pruner prunes (5)",
     )
     p.add_argument(
         "--heartbeat-interval",
+        metavar="SEC",
         type=int,
         default=30,
         help="seconds between heartbeats of a running trial (30)",
     )
     p.add_argument(
         "--grace-period",
+        metavar="SEC",
         type=int,
         default=90,
         help="seconds without heartbeat after which a trial is failed and retried (90)",
     )
     p.add_argument(
-        "--max-retry", type=int, default=3, help="retries of a trial whose worker died (3)"
+        "--max-retry",
+        metavar="N",
+        type=int,
+        default=3,
+        help="retries of a trial whose worker died (3)",
     )
     p.add_argument(
         "--no-paper-trial",
@@ -114,7 +138,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="do not start a new study with the paper's parameters as trial 0",
     )
     p.add_argument(
-        "--output", default=None, help="with --best: config file (<study-dir>/best_config.json)"
+        "--output",
+        metavar="FILE",
+        default=None,
+        help="with --best: config file (<study-dir>/best_config.json)",
     )
     p.set_defaults(run=run)
 
@@ -131,7 +158,12 @@ def _names(args: argparse.Namespace) -> tuple[str, Path, str]:
 
     if args.object is not None:
         get_object(args.object)  # validates
-    study_name = args.study_name or f"toss-{args.object or 'O1'}"
+    label = args.object
+    if label is None and args.config:
+        from sb3_toss.training import TrainConfig
+
+        label = TrainConfig.load(args.config).label
+    study_name = args.study_name or f"toss-{label or 'O1'}"
     study_dir = Path(args.study_dir) if args.study_dir else Path("studies") / study_name
     from sb3_toss.tuning.study import default_storage_url
 
