@@ -1,0 +1,167 @@
+"""
+Tosses per second of ``sb3_toss/Toss-v0`` with random actions, beside the bare-physics floor.
+
+The env run counts the physics steps a toss takes (swing to the release angles plus flight
+and settling: ``ceil(info["swing_time"] / dt) + info["flight_time"] / dt``). The floor is the
+same box (same size and mass, the same kind of body as the one in the hand) alone in a world
+of a floor and one shelf box: dropped from the height that lands it at the env's mean release
+speed, tumbling, and stepped exactly as many steps as an average toss. ``Sim`` offers no
+velocity setter, so the box is given its speed by a drop instead of a throw; the cost of a
+step depends on the contacts, not on the direction of flight. The ratio says how much of a
+toss is physics and how much is everything around it (motor commands, contact queries, the
+reset, the reward). The goal is at least 50 tosses/s.
+
+Runs in one process on one core (``--pin`` pins it). Rates are per CPU second of this process
+(``time.process_time``), so other load on a shared machine does not distort them; the
+wall-clock rate is printed beside.
+
+Usage::
+
+    python benchmarks/env_throughput.py --tosses 300 --object O1 --seed 0
+"""
+
+import argparse
+import math
+import os
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+from sb3_toss.envs.scene import SHELF_HEIGHT
+from sb3_toss.envs.sim import Sim
+
+import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
+from sb3_toss.objects import get_object
+
+GOAL_TOSSES_PER_S = 50.0
+
+
+def pin_to_one_core() -> str:
+    if hasattr(os, "sched_setaffinity"):
+        core = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
+        return f"pinned to core {core}"
+    return "not pinned (no sched_setaffinity)"
+
+
+def env_run(object_name: str, tosses: int, warmup: int, seed: int) -> dict[str, float]:
+    """Time ``tosses`` random tosses after ``warmup`` untimed ones."""
+    env = gym.make("sb3_toss/Toss-v0", object_name=object_name)
+    try:
+        dt = env.unwrapped.world.sim.timestep
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+        for _ in range(warmup):
+            *_, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                env.reset()
+        steps, speeds, released = [], [], 0
+        elapsed = wall = 0.0
+        for _ in range(tosses):
+            action = env.action_space.sample()
+            t0, w0 = time.process_time(), time.perf_counter()
+            _, _, term, trunc, info = env.step(action)
+            if term or trunc:
+                env.reset()
+            elapsed += time.process_time() - t0
+            wall += time.perf_counter() - w0
+            steps.append(
+                math.ceil(info["swing_time"] / dt - 1e-9) + round(info["flight_time"] / dt)
+            )
+            speeds.append(info["release_speed"])
+            released += bool(info["released"])
+    finally:
+        env.close()
+    return {
+        "seconds": elapsed,
+        "wall": wall,
+        "tosses_per_s": tosses / elapsed,
+        "steps_per_toss": statistics.fmean(steps),
+        "steps_per_s": sum(steps) / elapsed,
+        "release_speed": statistics.fmean(speeds),
+        "released": released / tosses,
+        "dt": dt,
+    }
+
+
+def floor_run(object_name: str, tosses: int, steps_per_toss: float, speed: float, seed: int):
+    """The same box flying and landing alone, ``steps_per_toss`` steps per 'toss'."""
+    obj = get_object(object_name)
+    sim = Sim()
+    try:
+        sim.create_box((3.0, 3.0, 0.01), (0.0, 0.0, -0.01), friction=0.6)
+        sim.create_box((0.5, 0.5, SHELF_HEIGHT / 2), (0.5, 0.0, SHELF_HEIGHT / 2), friction=0.5)
+        # As the box in the hand: a multibody with the CCD settings of the pool boxes.
+        box = sim.create_box(
+            obj.half_extents, (0.5, 0.0, 1.0), mass=obj.mass, ccd=True, maximal=False
+        )
+        drop = speed**2 / (2 * 9.81)  # lands at the env's mean release speed
+        rng = np.random.default_rng(seed)
+        n = max(1, round(steps_per_toss))
+        start = SHELF_HEIGHT + max(obj.half_extents) * 1.8 + drop
+        elapsed = wall = 0.0
+        for _ in range(tosses):
+            tilt = sim.quaternion(rng.uniform(-0.6, 0.6, size=3))
+            t0, w0 = time.process_time(), time.perf_counter()
+            sim.set_pose(box, (0.5 + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), start), tilt)
+            sim.step(n)
+            elapsed += time.process_time() - t0
+            wall += time.perf_counter() - w0
+            assert sim.pose(box)[0][2] > SHELF_HEIGHT  # it landed on the shelf
+    finally:
+        sim.close()
+    return {
+        "seconds": elapsed,
+        "wall": wall,
+        "tosses_per_s": tosses / elapsed,
+        "steps_per_toss": float(n),
+        "steps_per_s": tosses * n / elapsed,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("--tosses", type=int, default=300, help="timed tosses (default 300)")
+    parser.add_argument("--warmup", type=int, default=20, help="untimed tosses first (default 20)")
+    parser.add_argument("--object", default="O1", help="O1-O3 or U1-U3 (default O1)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pin", action="store_true", help="pin the process to one core")
+    args = parser.parse_args()
+    if args.tosses < 1:
+        parser.error(f"--tosses {args.tosses}: must be at least 1")
+    get_object(args.object)  # a bad name fails here, before anything runs
+
+    pinned = pin_to_one_core() if args.pin else "one process, one thread"
+    env = env_run(args.object, args.tosses, args.warmup, args.seed)
+    floor = floor_run(
+        args.object, args.tosses, env["steps_per_toss"], env["release_speed"], args.seed
+    )
+
+    print(
+        f"Toss-v0 throughput, object {args.object}, {args.tosses} tosses, seed {args.seed}, {pinned}"
+    )
+    print(
+        f"physics step {env['dt'] * 1000:.3f} ms; {env['steps_per_toss']:.1f} steps per toss; "
+        f"mean release speed {env['release_speed']:.2f} m/s; released {env['released']:.0%}"
+    )
+    print()
+    print(
+        f"{'run':<18} {'tosses/s':>9} {'steps/s':>9} {'us/step':>8} {'CPU s':>7} "
+        f"{'wall s':>7} {'wall tosses/s':>13}"
+    )
+    for name, r in (("Toss-v0 (random)", env), ("bare box (floor)", floor)):
+        print(
+            f"{name:<18} {r['tosses_per_s']:9.1f} {r['steps_per_s']:9.0f} "
+            f"{1e6 / r['steps_per_s']:8.1f} {r['seconds']:7.2f} {r['wall']:7.2f} "
+            f"{args.tosses / r['wall']:13.1f}"
+        )
+    print()
+    ratio = env["tosses_per_s"] / floor["tosses_per_s"]
+    verdict = "meets" if env["tosses_per_s"] >= GOAL_TOSSES_PER_S else "misses"
+    print(f"ratio env / floor: {ratio:.3f} (the env runs at {ratio:.1%} of the bare-physics rate)")
+    print(f"goal >= {GOAL_TOSSES_PER_S:.0f} tosses/s (CPU): {verdict} ({env['tosses_per_s']:.1f})")
+
+
+if __name__ == "__main__":
+    main()
