@@ -8,7 +8,7 @@ per-branch gather), so the goal is a ratio of at least 0.8.
 
 Usage::
 
-    python benchmarks/bdqn_throughput.py --steps 2000 --repeats 5
+    python benchmarks/bdqn_throughput.py --steps 1000 --repeats 10
 """
 
 import argparse
@@ -69,22 +69,35 @@ def make_model(kind: str, fill: int, batch_size: int) -> BaseAlgorithm:
     return model
 
 
-def time_train(model: BaseAlgorithm, steps: int, batch_size: int) -> float:
-    start = time.perf_counter()
+def time_train(model: BaseAlgorithm, steps: int, batch_size: int) -> tuple[float, float]:
+    """Gradient steps per second of CPU time and of wall-clock time."""
+    # CPU time is the headline number: with one thread it barely moves when other processes
+    # compete for the cores, whereas wall-clock time does.
+    cpu, wall = time.process_time(), time.perf_counter()
     model.train(gradient_steps=steps, batch_size=batch_size)
-    return steps / (time.perf_counter() - start)
+    return steps / (time.process_time() - cpu), steps / (time.perf_counter() - wall)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[1])
-    parser.add_argument("--steps", type=int, default=2000, help="gradient steps per timing")
-    parser.add_argument("--repeats", type=int, default=5, help="timings per algorithm")
+    parser.add_argument("--steps", type=int, default=1000, help="gradient steps per timing")
+    parser.add_argument("--repeats", type=int, default=10, help="timings per algorithm")
     parser.add_argument("--warmup", type=int, default=200, help="untimed gradient steps")
     parser.add_argument("--fill", type=int, default=5000, help="transitions in the buffer")
     parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument(
+        "--no-flush-denormal",
+        action="store_true",
+        help="keep denormal floats (by default they are flushed to zero, see below)",
+    )
     args = parser.parse_args()
 
     th.set_num_threads(1)
+    # Adam's second-moment estimates of rarely-hit output units decay into the denormal range,
+    # where sqrt/div get many times slower on x86. That hits DQN's 120 sparse outputs more than
+    # the branches (every branch is updated on every sample) and grows with the run, so it would
+    # turn the ratio into a measure of denormal luck rather than of the algorithms.
+    flushed = False if args.no_flush_denormal else th.set_flush_denormal(True)
     models = {
         "DQN": make_model("DQN", args.fill, args.batch_size),
         "BranchingDQN": make_model("BranchingDQN", args.fill, args.batch_size),
@@ -92,26 +105,34 @@ def main() -> None:
     for model in models.values():
         model.train(gradient_steps=args.warmup, batch_size=args.batch_size)
 
-    rates: dict[str, list[float]] = {name: [] for name in models}
+    cpu_rates: dict[str, list[float]] = {name: [] for name in models}
+    wall_rates: dict[str, list[float]] = {name: [] for name in models}
     # Interleaved, so drift in machine load hits both algorithms alike.
     for _ in range(args.repeats):
         for name, model in models.items():
-            rates[name].append(time_train(model, args.steps, args.batch_size))
+            cpu_rate, wall_rate = time_train(model, args.steps, args.batch_size)
+            cpu_rates[name].append(cpu_rate)
+            wall_rates[name].append(wall_rate)
 
-    medians = {name: statistics.median(r) for name, r in rates.items()}
+    cpu = {name: statistics.median(r) for name, r in cpu_rates.items()}
+    wall = {name: statistics.median(r) for name, r in wall_rates.items()}
     print(
         f"torch {th.__version__}, threads={th.get_num_threads()}, batch={args.batch_size}, "
-        f"{args.repeats} x {args.steps} gradient steps, median rate"
+        f"flush_denormal={flushed}, {args.repeats} x {args.steps} gradient steps, medians"
     )
-    print(f"{'algorithm':<14}{'action space':<40}{'steps/s':>10}{'best':>10}")
     spaces_text = {
         "DQN": f"Discrete({sum(TOSS_NVEC)})",
         "BranchingDQN": f"MultiDiscrete({list(TOSS_NVEC)})",
     }
+    print(f"{'algorithm':<14}{'action space':<40}{'steps/s cpu':>12}{'steps/s wall':>13}")
     for name in models:
-        print(f"{name:<14}{spaces_text[name]:<40}{medians[name]:>10.1f}{max(rates[name]):>10.1f}")
-    ratio = medians["BranchingDQN"] / medians["DQN"]
-    print(f"ratio BranchingDQN / DQN: {ratio:.3f} (goal >= 0.8: {'ok' if ratio >= 0.8 else 'NO'})")
+        print(f"{name:<14}{spaces_text[name]:<40}{cpu[name]:>12.1f}{wall[name]:>13.1f}")
+    ratio = cpu["BranchingDQN"] / cpu["DQN"]
+    wall_ratio = wall["BranchingDQN"] / wall["DQN"]
+    verdict = "ok" if ratio >= 0.8 else "BELOW GOAL"
+    print(
+        f"ratio BranchingDQN / DQN: {ratio:.3f} cpu, {wall_ratio:.3f} wall (goal >= 0.8: {verdict})"
+    )
 
 
 if __name__ == "__main__":

@@ -202,6 +202,9 @@ class BranchingDQN(DQN):
         # Stored actions are absolute (they include MultiDiscrete.start); columns are not.
         column_shift = offsets - q_net.action_start
         mean_target = self.td_target == "mean"
+        # Walking the module tree for parameters() costs ~0.1 ms, so do it once per call,
+        # not once per gradient step.
+        parameters = list(self.policy.parameters())
 
         losses = []
         for _ in range(gradient_steps):
@@ -228,17 +231,17 @@ class BranchingDQN(DQN):
             )
             # Mean over batch and branches: each branch's Huber loss weighs the same.
             loss = F.smooth_l1_loss(current_q_values, target_q_values.expand_as(current_q_values))
-            losses.append(loss.item())
+            losses.append(loss.detach())
 
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
             self.policy.optimizer.step()
 
         self._n_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", np.mean(losses))
+        self.logger.record("train/loss", th.stack(losses).mean().item())
 
     def predict(
         self,
