@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -68,6 +69,16 @@ class IdentityMultiDiscreteEnv(gym.Env):
         reward = float(np.mean(np.asarray(action) == self.target))
         self._t += 1
         return self._new_obs(), reward, self._t >= self.ep_length, False, {}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    # These networks are too small to gain from intra-op threads, and on a busy machine the
+    # extra OpenMP thread mostly spins; restored afterwards for the other test modules.
+    previous = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(previous)
 
 
 def small_model(env=None, **kwargs) -> BranchingDQN:
@@ -445,7 +456,12 @@ def test_load_in_fresh_process(tmp_path):
         """
     )
     result = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
     assert result.returncode == 0, result.stderr
     out = json.loads(result.stdout.strip().splitlines()[-1])
