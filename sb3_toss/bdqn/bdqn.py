@@ -241,7 +241,8 @@ class BranchingDQN(DQN):
         self._n_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", th.stack(losses).mean().item())
+        if losses:
+            self.logger.record("train/loss", th.stack(losses).mean().item())
 
     def predict(
         self,
