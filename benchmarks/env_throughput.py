@@ -28,10 +28,10 @@ import time
 
 import gymnasium as gym
 import numpy as np
-from sb3_toss.envs.scene import SHELF_HEIGHT
-from sb3_toss.envs.sim import Sim
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
+from sb3_toss.envs.scene import SHELF_HEIGHT
+from sb3_toss.envs.sim import Sim
 from sb3_toss.objects import get_object
 
 GOAL_TOSSES_PER_S = 50.0

@@ -148,12 +148,16 @@ class World:
         )
         self.held_box = self.pool[-1]
         self.slot_boxes = self.pool[:-1]
+        # The held box is a multibody and CCD ignores those, so at release the flight is
+        # handed to this maximal-coordinates twin, which cannot tunnel a wall.
+        self.flyer = s.create_box(half, self.park_position(n_slots + 1), mass=obj.mass,
+                                  rgba=HELD_COLOR, ccd=True)
         self.occupancy = np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
         self.arm.prepare_grasp(self.held_box)
         # Parked boxes are static: resting dynamic bodies still cost solver time, asleep or
         # not. Masses are not part of a saved state, so reset() keeps them in step.
-        self._dynamic: set[int] = set()
-        for b in self.slot_boxes:
+        self._dynamic: set[int] = {self.held_box}
+        for b in [*self.slot_boxes, self.flyer]:
             s.set_mass(b, 0.0)
         self._state = s.save_state()
 
@@ -181,13 +185,24 @@ class World:
         placed: dict[tuple[int, int], int] = {}
         for i, (r, c) in enumerate(zip(*np.nonzero(occ), strict=True)):
             placed[(int(r), int(c))] = self.slot_boxes[i]
-        self.set_dynamic(set(placed.values()))
+        self.set_dynamic(set(placed.values()) | {self.held_box})
         for (r, c), body in placed.items():
             self.put_in_slot(body, r, c)
         return placed
 
+    def hand_over(self) -> int:
+        """Move the released box's flight to the maximal-coordinates twin; return it."""
+        s = self.sim
+        pos, orn = s.pose(self.held_box)
+        lin, ang = s.velocity(self.held_box)
+        self.set_dynamic((self._dynamic - {self.held_box}) | {self.flyer})
+        s.set_pose(self.held_box, self.park_position(len(self.slot_boxes)))
+        s.set_pose(self.flyer, pos, orn)
+        s.set_velocity(self.flyer, lin, ang)
+        return self.flyer
+
     def set_dynamic(self, bodies: set[int]) -> None:
-        """Give ``bodies`` their mass and make every other slot box static."""
+        """Give ``bodies`` their mass and make every other pool box static."""
         for b in self._dynamic - bodies:
             self.sim.set_mass(b, 0.0)
         for b in bodies - self._dynamic:

@@ -183,6 +183,11 @@ class Sim:
         pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
         pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
+    def set_velocity(
+        self, body: int, linear: Sequence[float], angular: Sequence[float]
+    ) -> None:
+        pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
+
     def velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         lin, ang = pb.getBaseVelocity(body, physicsClientId=self.client)
         return np.asarray(lin), np.asarray(ang)

@@ -107,6 +107,7 @@ def execute_toss(
     lateral = np.array([-direction[1], direction[0], 0.0])
     forward_speed = float(release_vel[:2] @ direction)
     arm.release()
+    box = world.hand_over()
 
     # Flight and landing: the arm brakes along the same path while the box flies.
     roll = yaw = 0.0

@@ -2,8 +2,6 @@
 
 import gymnasium as gym
 
-from sb3_toss.bdqn import BranchingDQN
-
 __version__ = "0.1.0"
 
 # One registration loop, panda-gym style: ``gym.make("sb3_toss/Toss-v0")`` works after
@@ -13,3 +11,12 @@ for _env_id, _entry_point in (("sb3_toss/Toss-v0", "sb3_toss.envs.toss_env:TossE
         gym.register(id=_env_id, entry_point=_entry_point, max_episode_steps=30)
 
 __all__ = ["BranchingDQN", "__version__"]
+
+
+def __getattr__(name: str):
+    # Lazy, so that ``import sb3_toss`` (and every CLI call) does not pay for torch.
+    if name == "BranchingDQN":
+        from sb3_toss.bdqn import BranchingDQN
+
+        return BranchingDQN
+    raise AttributeError(f"module 'sb3_toss' has no attribute {name!r}")

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+
+from sb3_toss.determinator import best_policy
 from sb3_toss.envs.arrangement import (
     MODES,
     EvalEnvironment,
@@ -15,8 +17,6 @@ from sb3_toss.envs.arrangement import (
     evaluation_set,
 )
 from sb3_toss.envs.toss_env import ACTION_NVEC
-
-from sb3_toss.determinator import best_policy
 from sb3_toss.objects import get_object
 from sb3_toss.outcome import TossOutcome
 from sb3_toss.patterns import (

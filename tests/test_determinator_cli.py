@@ -10,9 +10,8 @@ import pytest
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
     """An untrained BranchingDQN on Toss-v0: right spaces, no skill (saves in a second)."""
-    from sb3_toss.envs.toss_env import TossEnv
-
     from sb3_toss.bdqn import BranchingDQN
+    from sb3_toss.envs.toss_env import TossEnv
 
     env = TossEnv()
     try:

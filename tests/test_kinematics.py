@@ -8,6 +8,7 @@ from importlib import resources
 
 import numpy as np
 import pytest
+
 from sb3_toss.envs import kinematics as K
 from sb3_toss.envs.robot import Arm
 from sb3_toss.envs.sim import Sim

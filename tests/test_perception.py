@@ -3,6 +3,7 @@ grid over random scenes."""
 
 import numpy as np
 import pytest
+
 from sb3_toss.envs.perception import (
     Camera,
     Instance,
@@ -11,7 +12,6 @@ from sb3_toss.envs.perception import (
     Segmenter,
 )
 from sb3_toss.envs.scene import World
-
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
 

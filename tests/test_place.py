@@ -4,12 +4,12 @@ import math
 
 import numpy as np
 import pytest
+
 from sb3_toss.envs.place import execute_place, grasp_forward, solve_ik
 from sb3_toss.envs.robot import GraspState
 from sb3_toss.envs.scene import SHELF_HEIGHT, World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import action_to_angles
-
 from sb3_toss.objects import get_object
 
 

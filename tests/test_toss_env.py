@@ -9,14 +9,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss.envs import scene, toss_env
 from sb3_toss.envs.robot import GraspState
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import ACTION_NVEC, TossEnv, action_to_angles
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
 
