@@ -12,6 +12,10 @@ import numpy as np
 import optuna
 import pytest
 from optuna.trial import TrialState
+
+from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
+from sb3_toss.reward import RewardConfig
+from sb3_toss.training import TrainConfig
 from sb3_toss.tuning.evaluation import Evaluator, make_cases
 from sb3_toss.tuning.objective import (
     LR_GAMMA_SPACE,
@@ -33,10 +37,6 @@ from sb3_toss.tuning.study import (
     run_worker,
     trial_counts,
 )
-
-from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
-from sb3_toss.reward import RewardConfig
-from sb3_toss.training import TrainConfig
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 ENV = dict(os.environ, PYTHONWARNINGS="ignore")

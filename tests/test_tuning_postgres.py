@@ -53,6 +53,7 @@ def pg_url():
 
 def _study(url: str, name: str):
     import optuna
+
     from sb3_toss.tuning.study import open_storage
 
     storage = open_storage(url, HEARTBEAT, GRACE)
@@ -97,6 +98,7 @@ def test_two_workers_finish_all_trials(pg_url, tmp_path):
 
 def test_killed_worker_trial_is_failed_then_retried(pg_url, tmp_path):
     from optuna.trial import TrialState
+
     from sb3_toss.tuning.study import _worker_entry
 
     name = "killed-worker"
@@ -150,6 +152,7 @@ def test_killed_worker_trial_is_failed_then_retried(pg_url, tmp_path):
 @pytest.mark.slow
 def test_cli_best_on_postgres(pg_url, tmp_path):
     import optuna
+
     from sb3_toss.tuning.objective import paper_params
 
     study = _study(pg_url, "cli-best")
