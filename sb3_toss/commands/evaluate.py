@@ -34,8 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, default=1, help="repetitions per environment (grasps)")
     p.add_argument(
         "--retry-failed",
-        action="store_true",
-        help="charge a failed toss the time of the PP that must follow it (f2)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="charge a failed toss the time of the PP that must follow it (f2; default on: "
+        "without it a toss never lowers f1 + f2 and all-PT always wins)",
     )
     p.add_argument("--out", default="evaluate.csv", help="scores per policy pattern (CSV)")
     p.add_argument("--raw", default=None, help="CSV of every simulation (optional)")
