@@ -199,6 +199,7 @@ class World:
         s.set_pose(self.held_box, self.park_position(len(self.slot_boxes)))
         s.set_pose(self.flyer, pos, orn)
         s.set_velocity(self.flyer, lin, ang)
+        s.wake(self.flyer)  # it may have fallen asleep at rest after an earlier toss
         return self.flyer
 
     def set_dynamic(self, bodies: set[int]) -> None:
