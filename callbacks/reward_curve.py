@@ -48,6 +48,7 @@ class RewardCurveCallback(BaseCallback):
     def _on_step(self) -> bool:
         rewards = self.locals["rewards"]
         dones = self.locals["dones"]
+        actions = np.asarray(self.locals.get("actions", np.zeros((len(rewards), 0))))
         for i, info in enumerate(self.locals["infos"]):
             row: dict[str, Any] = {
                 "stage": self.stage,
@@ -56,6 +57,8 @@ class RewardCurveCallback(BaseCallback):
                 "episode": int(self._episode[i]),
                 "reward": float(rewards[i]),
             }
+            # The action taken, one column per factor (a0, a1, ...).
+            row.update({f"a{k}": int(v) for k, v in enumerate(np.ravel(actions[i]))})
             for key, value in info.items():
                 if key in _FLAT:
                     row[key] = _FLAT[key](value)

@@ -64,6 +64,7 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     assert (log["stage"] == "prior").sum() == 10
     assert (log["stage"] == "main").sum() == 20
     assert np.isfinite(log["reward"]).all()
+    assert {f"a{k}" for k in range(6)} <= set(log.columns)
     assert TrainConfig.load(tmp_path / "config.json") == TINY
     loaded = BranchingDQN.load(tmp_path / "model.zip")
     obs = np.zeros((3, 6), dtype=np.float32)
