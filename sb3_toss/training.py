@@ -54,6 +54,7 @@ class TrainConfig:
     :param dueling: dueling aggregation of the branch heads
     :param td_target: ``"mean"`` (BDQ) or ``"independent"``
     :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"``
+    :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
 
@@ -78,6 +79,7 @@ class TrainConfig:
     dueling: bool = False
     td_target: str = "mean"
     branch_exploration: str = "joint"
+    gradient_steps: int = 1
     checkpoint_every: int = 3000
 
     def __post_init__(self) -> None:
@@ -89,7 +91,14 @@ class TrainConfig:
         object.__setattr__(self, "net_arch", tuple(int(v) for v in self.net_arch))
         if isinstance(self.reward, dict):
             object.__setattr__(self, "reward", RewardConfig.from_dict(self.reward))
-        for name in ("episodes", "episode_length", "n_envs", "batch_size", "buffer_size"):
+        for name in (
+            "episodes",
+            "episode_length",
+            "n_envs",
+            "batch_size",
+            "buffer_size",
+            "gradient_steps",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r} must be a positive integer")
@@ -209,8 +218,8 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None):
         exploration_initial_eps=config.exploration_initial_eps,
         exploration_final_eps=config.exploration_final_eps,
         exploration_fraction=1.0,
-        # One gradient step per toss whatever the number of parallel simulators.
-        gradient_steps=config.n_envs,
+        # The same gradient steps per toss whatever the number of parallel simulators.
+        gradient_steps=config.gradient_steps * config.n_envs,
         td_target=config.td_target,
         branch_exploration=config.branch_exploration,
         policy_kwargs={"net_arch": list(config.net_arch), "dueling": config.dueling},
