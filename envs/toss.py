@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,9 +74,12 @@ def execute_toss(
     release_angles: np.ndarray,
     neighbours: dict[tuple[int, int], int] | None = None,
     settings: TossSettings = TossSettings(),
+    on_step: Callable[[int], None] | None = None,
 ) -> TossOutcome:
     """Toss the held box into ``slot`` with joints 2-4 swinging from ``start_angles`` through
     ``release_angles`` (rad). The world must already hold the neighbours (``World.reset``).
+
+    ``on_step(k)``, if given, is called after every physics step (e.g. to record frames).
     """
     sim, arm, obj, grid = world.sim, world.arm, world.obj, world.grid
     neighbours = neighbours or {}
@@ -98,6 +102,8 @@ def execute_toss(
     for k in range(1, n_release + 1):
         arm.drive(*profile.sample(k * dt))
         sim.step()
+        if on_step is not None:
+            on_step(k)
     grasp_pos, grasp_orn = arm.grasp_pose()
     expected, _ = sim.multiply(grasp_pos, grasp_orn, *rel)
     box_pos, _ = sim.pose(box)
@@ -120,6 +126,8 @@ def execute_toss(
         t_swing = min(profile.release_time + k * dt, profile.stop_time)
         arm.drive(*profile.sample(t_swing))
         sim.step()
+        if on_step is not None:
+            on_step(n_release + k)
         t = k * dt
         lin, ang = sim.velocity(box)
         roll += abs(float(ang @ lateral)) * dt

@@ -215,6 +215,11 @@ class TossEnv(gym.Env):
             self._grasp, self.obj, self.world.grid, self._slot, self.paper_state
         )
 
+    @property
+    def task(self) -> tuple[tuple[int, int], np.ndarray, GraspState]:
+        """The next toss's target slot, grid occupancy and grasp state."""
+        return self._slot, self._occupancy.copy(), self._grasp
+
     # -- gymnasium API ------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

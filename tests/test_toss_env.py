@@ -580,3 +580,18 @@ def test_info_and_reward_are_finite_over_1000_random_tosses():
     finally:
         e.close()
     assert 0 < released < 1000  # both outcomes occur under random actions
+
+
+def test_cli_render_writes_a_gif(tmp_path):
+    out = tmp_path / "toss.gif"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sb3_toss.cli", "render", "--fps", "10", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    from PIL import Image
+
+    with Image.open(out) as gif:
+        assert gif.n_frames > 3
