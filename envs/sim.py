@@ -54,10 +54,10 @@ class Sim:
         pb.setTimeStep(timestep, physicsClientId=self.client)
         pb.setGravity(0.0, 0.0, gravity, physicsClientId=self.client)
         # Deterministic replay after restoreState needs the solver to start cold.
-        # Deterministic pair order makes a replay after restoreState exact; 20 solver
+        # Deterministic pair order makes a replay after restoreState exact; 10 solver
         # iterations (default 50) hold resting boxes and cut the step cost by a third.
         pb.setPhysicsEngineParameter(
-            deterministicOverlappingPairs=1, numSolverIterations=20, physicsClientId=self.client
+            deterministicOverlappingPairs=1, numSolverIterations=10, physicsClientId=self.client
         )
         self.time = 0.0
 

@@ -122,9 +122,11 @@ def execute_toss(
     resting = 0
     t = 0.0
     n_cap = int(settings.flight_cap / dt)
+    n_brake = math.ceil((profile.stop_time - profile.release_time) / dt)
     for k in range(1, n_cap + 1):
-        t_swing = min(profile.release_time + k * dt, profile.stop_time)
-        arm.drive(*profile.sample(t_swing))
+        if k <= n_brake + 1:  # once at rest the motors hold their last set-point
+            t_swing = min(profile.release_time + k * dt, profile.stop_time)
+            arm.drive(*profile.sample(t_swing))
         sim.step()
         if on_step is not None:
             on_step(n_release + k)
