@@ -53,7 +53,6 @@ class Sim:
         self.timestep = timestep
         pb.setTimeStep(timestep, physicsClientId=self.client)
         pb.setGravity(0.0, 0.0, gravity, physicsClientId=self.client)
-        # Deterministic replay after restoreState needs the solver to start cold.
         # Deterministic pair order makes a replay after restoreState exact; 10 solver
         # iterations (default 50) hold resting boxes and cut the step cost by a third.
         pb.setPhysicsEngineParameter(
