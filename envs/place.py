@@ -31,7 +31,7 @@ from .kinematics import (
 )
 from .robot import PAD_FRICTION, GraspState, grip_force, gripper_time, transfer_time
 from .scene import SHELF_HEIGHT, WALL_HEIGHT, World
-from .toss import CARTESIAN_SPEED, Q_PICK, box_in_grasp, lowest_point, pick_time
+from .toss import CARTESIAN_SPEED, Q_PICK, box_in_grasp, measure_landing, pick_time
 
 FINGER_LINKS = (8, 9)
 # Finger tips below the grasp point (pad centre): the fingers run FINGER_LENGTH from the
@@ -388,18 +388,8 @@ def execute_place(
         else:
             resting = 0
 
+    landing = measure_landing(world, box, slot, direction, start_xy)
     pos, orn = sim.pose(box)
-    grasp_pos, _ = arm.grasp_pose()
-    separated = float(np.linalg.norm(pos - grasp_pos)) > 0.5 * obj.height + 0.05
-    delta = pos[:2] - target
-    dx, dy = float(delta @ direction), float(delta @ lateral[:2])
-    low = lowest_point(sim, obj, pos, orn)
-    upright = sim.rotation(orn)[2, 2] > math.cos(math.radians(20))
-    in_slot = grid.slot_of(pos[:2]) == tuple(slot) and upright and abs(low - SHELF_HEIGHT) < 0.015
-    push = max(
-        (float(np.linalg.norm(sim.pose(b)[0][:2] - xy)) for b, xy in start_xy.items()),
-        default=0.0,
-    )
     motion_time = (
         pick_time(obj)
         + transfer_time(Q_PICK, q_above)
@@ -409,22 +399,22 @@ def execute_place(
         + retreat.duration
         + transfer_time(retreat.waypoints[-1], Q_PICK)
     )
-    failure = "" if separated else "did not leave the gripper"
+    failure = "" if landing.separated else "did not leave the gripper"
     return TossOutcome(
         released=not failure,
-        d_x=abs(dx),
-        d_y=abs(dy),
-        d_z=round(low, 2),
+        d_x=abs(landing.dx),
+        d_y=abs(landing.dy),
+        d_z=landing.d_z,
         theta_roll=math.degrees(roll),
         theta_yaw=math.degrees(yaw_rot),
-        dx_signed=dx,
-        dy_signed=dy,
+        dx_signed=landing.dx,
+        dy_signed=landing.dy,
         neighbour_contacts=len(touched & set(neighbours.values())),
         wall_contacts=len(touched & world.wall_ids),
-        neighbour_push=push,
+        neighbour_push=landing.push,
         finger_contact=finger_contact,
         motion_time=motion_time,
-        in_slot=bool(in_slot),
+        in_slot=landing.in_slot,
         failure=failure,
         mode="PP",
         extra={

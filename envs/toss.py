@@ -66,6 +66,49 @@ def lowest_point(sim, obj: BoxObject, pos: np.ndarray, orn: np.ndarray) -> float
     return float(pos[2] - np.abs(rot[2]) @ np.asarray(obj.half_extents))
 
 
+@dataclass(frozen=True)
+class Landing:
+    """Where a released box came to rest, in the target slot's frame."""
+
+    dx: float
+    dy: float
+    d_z: float
+    in_slot: bool
+    separated: bool
+    push: float
+
+
+def measure_landing(
+    world: World,
+    box: int,
+    slot: tuple[int, int],
+    direction: np.ndarray,
+    start_xy: dict[int, np.ndarray],
+) -> Landing:
+    """Landing errors along ``direction`` (X) and across it (Y), landing height, whether the
+    box rests upright in its slot, whether it left the gripper, and the largest horizontal
+    push of a neighbour from ``start_xy``. Shared by the toss and the placement."""
+    sim, obj, grid = world.sim, world.obj, world.grid
+    pos, orn = sim.pose(box)
+    grasp_pos, _ = world.arm.grasp_pose()
+    delta = pos[:2] - grid.slot_center(*slot)
+    low = lowest_point(sim, obj, pos, orn)
+    upright = sim.rotation(orn)[2, 2] > math.cos(math.radians(20))
+    return Landing(
+        dx=float(delta @ direction),
+        dy=float(delta @ np.array([-direction[1], direction[0]])),
+        d_z=round(low, 2),  # centimetre resolution: contact slop is not "fell off"
+        in_slot=bool(
+            grid.slot_of(pos[:2]) == tuple(slot) and upright and abs(low - SHELF_HEIGHT) < 0.015
+        ),
+        separated=float(np.linalg.norm(pos - grasp_pos)) > 0.5 * obj.height + 0.05,
+        push=max(
+            (float(np.linalg.norm(sim.pose(b)[0][:2] - xy)) for b, xy in start_xy.items()),
+            default=0.0,
+        ),
+    )
+
+
 def execute_toss(
     world: World,
     slot: tuple[int, int],
@@ -153,29 +196,14 @@ def execute_toss(
         else:
             resting = 0
 
-    pos, orn = sim.pose(box)
-    grasp_pos, _ = arm.grasp_pose()
-    separated = float(np.linalg.norm(pos - grasp_pos)) > 0.5 * obj.height + 0.05
+    landing = measure_landing(world, box, slot, direction, start_xy)
     failure = ""
     if slipped:
         failure = "slipped before release"
     elif forward_speed < settings.min_forward_speed:
         failure = "not tossed forward"
-    elif not separated:
+    elif not landing.separated:
         failure = "did not leave the gripper"
-    delta = pos[:2] - target
-    dx, dy = float(delta @ direction), float(delta @ lateral[:2])
-    d_z = round(lowest_point(sim, obj, pos, orn), 2)  # centimetre resolution: contact slop
-    upright = sim.rotation(orn)[2, 2] > math.cos(math.radians(20))
-    in_slot = (
-        grid.slot_of(pos[:2]) == tuple(slot)
-        and upright
-        and abs(lowest_point(sim, obj, pos, orn) - SHELF_HEIGHT) < 0.015
-    )
-    push = max(
-        (float(np.linalg.norm(sim.pose(b)[0][:2] - xy)) for b, xy in start_xy.items()),
-        default=0.0,
-    )
     q_stop, _ = profile.sample(profile.stop_time)
     motion_time = (
         pick_time(obj)
@@ -185,19 +213,19 @@ def execute_toss(
     )
     return TossOutcome(
         released=not failure,
-        d_x=abs(dx),
-        d_y=abs(dy),
-        d_z=d_z,
+        d_x=abs(landing.dx),
+        d_y=abs(landing.dy),
+        d_z=landing.d_z,
         theta_roll=math.degrees(roll),
         theta_yaw=math.degrees(yaw),
-        dx_signed=dx,
-        dy_signed=dy,
+        dx_signed=landing.dx,
+        dy_signed=landing.dy,
         neighbour_contacts=len(touched & set(neighbours.values())),
         wall_contacts=len(touched & world.wall_ids),
-        neighbour_push=push,
+        neighbour_push=landing.push,
         finger_contact=finger_contact,
         motion_time=motion_time,
-        in_slot=bool(in_slot),
+        in_slot=landing.in_slot,
         failure=failure,
         mode="PT",
         extra={
