@@ -315,12 +315,27 @@ def execute_place(
     target = grid.slot_center(*slot)
     p_above, p_release, r_goal, rel = place_targets(world, slot, grasp, set(neighbours), settings)
     base, yaw = arm.base, arm.yaw
-    q_above = solve_ik(_seed_configuration(world, target), p_above, r_goal, base, yaw)
     acc = settings.cartesian_acceleration
     step = settings.waypoint_step
-    lower = line_move(
-        q_above, p_above, p_release, r_goal, base, yaw, settings.lower_speed, acc, step
-    )
+    try:
+        q_above = solve_ik(_seed_configuration(world, target), p_above, r_goal, base, yaw)
+        lower = line_move(
+            q_above, p_above, p_release, r_goal, base, yaw, settings.lower_speed, acc, step
+        )
+    except ValueError:
+        # A slot the arm cannot reach with the tool down is a failed placement, not an
+        # error: PT can still reach it, which is one reason to toss.
+        return TossOutcome(
+            released=False,
+            d_x=math.inf,
+            d_y=math.inf,
+            d_z=0.0,
+            theta_roll=0.0,
+            theta_yaw=0.0,
+            motion_time=pick_time(obj),
+            failure="out of reach",
+            mode="PP",
+        )
     q_release = lower.waypoints[-1]
     # The retreat retraces the lowering's line, up at the faster speed.
     retreat = LineMove(lower.waypoints[::-1].copy(), lower.length, settings.retreat_speed, acc)

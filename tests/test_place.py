@@ -75,3 +75,19 @@ def test_pp_is_slower_than_pt_in_motion_time(world):
     start, release = action_to_angles(np.array([14, 11, 8, 10, 7, 9]))
     pt = execute_toss(world, slot, grasp, start, release, world.reset(occupancy))
     assert pt.motion_time < 0.75 * pp.motion_time
+
+
+def test_out_of_reach_slot_is_a_failed_placement_not_an_error():
+    from sb3_toss.envs.place import execute_place
+    from sb3_toss.envs.robot import GraspState
+    from sb3_toss.envs.scene import World
+    from sb3_toss.objects import get_object
+
+    obj = get_object("U3")  # 212 mm pitch: the far row lies beyond the arm's reach
+    world = World(obj)
+    try:
+        world.reset()
+        out = execute_place(world, (3, 2), GraspState(0.0, 0.04, 0.0, obj.depth - 0.004))
+    finally:
+        world.close()
+    assert out.failure == "out of reach" and not out.in_slot and out.mode == "PP"
