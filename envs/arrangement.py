@@ -355,9 +355,9 @@ def environment_outcomes(
                     pp_distance=placement_distance(pp),
                     pp_time=pp.motion_time,
                     pt_distance=placement_distance(pt),
-                    pt_time=pt.motion_time
-                    + (pp.motion_time if retry_failed and not pt.in_slot else 0.0),
+                    pt_time=pt.motion_time,
                     spacing=spacing,
+                    pt_repair_time=pp.motion_time if retry_failed and not pt.in_slot else 0.0,
                 )
             )
     return result

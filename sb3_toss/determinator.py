@@ -68,6 +68,8 @@ class EnvironmentOutcome:
     :param pt_distance: distance of the box from its target after PT (m; ``inf`` if lost)
     :param pt_time: arm motion time of the PT task (s)
     :param spacing: distance between adjacent slots (m), the ``f1`` scale
+    :param pt_repair_time: extra time a policy that tosses here is charged (s), e.g. the PP
+        that must follow a failed toss; the all-PT end of ``f2`` stays ``pt_time``
     """
 
     env_id: int
@@ -77,6 +79,7 @@ class EnvironmentOutcome:
     pt_distance: float
     pt_time: float
     spacing: float
+    pt_repair_time: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cpattern", parse_cpattern(self.cpattern))
@@ -87,7 +90,7 @@ class EnvironmentOutcome:
                     f"{name}={value} of environment {self.env_id} must not be negative"
                 )
             object.__setattr__(self, name, value)
-        for name in ("pp_time", "pt_time", "spacing"):
+        for name in ("pp_time", "pt_time", "spacing", "pt_repair_time"):
             value = _number(getattr(self, name), name)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(
@@ -140,7 +143,7 @@ def score_policy_patterns(
         f1_sum = f2_sum = 0.0
         for env in outcomes:
             if env.cpattern in tossed:
-                distance, time = env.pt_distance, env.pt_time
+                distance, time = env.pt_distance, env.pt_time + env.pt_repair_time
             else:
                 distance, time = env.pp_distance, env.pp_time
             f1_sum += f1_accuracy(distance, env.spacing)

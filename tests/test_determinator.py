@@ -12,7 +12,7 @@ from sb3_toss.determinator import (
     f2_efficiency,
     score_policy_patterns,
 )
-from sb3_toss.patterns import parse_cpattern
+from sb3_toss.patterns import ALL_CPATTERNS, parse_cpattern
 
 P = parse_cpattern
 
@@ -106,3 +106,31 @@ def test_validation():
         EnvironmentOutcome(3, "C1F1M0", 0.0, 14.0, -0.1, 9.5, 0.1)
     with pytest.raises(ValueError, match=r"spacing=0\.0 of environment 0 must be positive"):
         EnvironmentOutcome(0, "C1F1M0", 0.0, 14.0, 0.0, 9.5, 0.0)
+
+
+def test_repair_time_of_a_failed_toss_counts_against_f2_only_for_tossing_policies():
+    # PP takes 10 s, PT 4 s; the toss failed and its repair (a PP) costs another 10 s.
+    env = EnvironmentOutcome(
+        env_id=0,
+        cpattern="C1F1M0",
+        pp_distance=0.0,
+        pp_time=10.0,
+        pt_distance=math.inf,
+        pt_time=4.0,
+        spacing=0.1,
+        pt_repair_time=10.0,
+    )
+    ok = EnvironmentOutcome(
+        env_id=1,
+        cpattern="C1F1M0",
+        pp_distance=0.0,
+        pp_time=10.0,
+        pt_distance=0.05,
+        pt_time=4.0,
+        spacing=0.1,
+    )
+    all_pp, all_pt = score_policy_patterns([env, ok], [frozenset(), frozenset(ALL_CPATTERNS)])
+    assert (all_pp.f1, all_pp.f2) == (1.0, 0.0)
+    # Failed toss: f1 0, f2 (10 - 14) / (10 - 4) clipped to 0; good toss: f1 0.5, f2 1.
+    assert all_pt.f1 == pytest.approx(0.25)
+    assert all_pt.f2 == pytest.approx(0.5)
