@@ -150,8 +150,9 @@ class World:
         self.slot_boxes = self.pool[:-1]
         # The held box is a multibody and CCD ignores those, so at release the flight is
         # handed to this maximal-coordinates twin, which cannot tunnel a wall.
-        self.flyer = s.create_box(half, self.park_position(n_slots + 1), mass=obj.mass,
-                                  rgba=HELD_COLOR, ccd=True)
+        self.flyer = s.create_box(
+            half, self.park_position(n_slots + 1), mass=obj.mass, rgba=HELD_COLOR, ccd=True
+        )
         self.occupancy = np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
         self.arm.prepare_grasp(self.held_box)
         # Parked boxes are static: resting dynamic bodies still cost solver time, asleep or

@@ -182,9 +182,7 @@ class Sim:
         pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
         pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
-    def set_velocity(
-        self, body: int, linear: Sequence[float], angular: Sequence[float]
-    ) -> None:
+    def set_velocity(self, body: int, linear: Sequence[float], angular: Sequence[float]) -> None:
         pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
 
     def velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:

@@ -15,13 +15,19 @@ from sb3_toss import BranchingDQN
 from sb3_toss.reward import RewardConfig
 from sb3_toss.training import TrainConfig, train
 
-TINY = TrainConfig(episodes=2, prior_episodes=1, episode_length=10, learning_starts=5,
-                   checkpoint_every=0)
+TINY = TrainConfig(
+    episodes=2, prior_episodes=1, episode_length=10, learning_starts=5, checkpoint_every=0
+)
 
 
 def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sb3_toss.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "sb3_toss.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+    )
 
 
 def test_config_round_trip(tmp_path):
@@ -107,8 +113,18 @@ def test_train_two_envs(tmp_path):
 
 
 def test_cli_train_short_run(tmp_path):
-    out = _cli("train", "--object", "O2", "--episodes", "1", "--prior-episodes", "0",
-               "--run-dir", str(tmp_path / "run"), "--no-progress")
+    out = _cli(
+        "train",
+        "--object",
+        "O2",
+        "--episodes",
+        "1",
+        "--prior-episodes",
+        "0",
+        "--run-dir",
+        str(tmp_path / "run"),
+        "--no-progress",
+    )
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "run" / "model.zip").exists()
     assert (tmp_path / "run" / "reward_curve.png").exists()

@@ -30,8 +30,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         env.reset(seed=args.seed, options=None)
         env.action_space.seed(args.seed)
-        print(f"{'#':>2} {'C-pattern':9} {'slot':7} {'released':8} {'d_x':>6} {'d_y':>6} "
-              f"{'d_z':>5} {'in slot':7} {'reward':>7}")
+        print(
+            f"{'#':>2} {'C-pattern':9} {'slot':7} {'released':8} {'d_x':>6} {'d_y':>6} "
+            f"{'d_z':>5} {'in slot':7} {'reward':>7}"
+        )
         frame = None
         for i in range(args.tosses):
             _, reward, _, _, info = env.step(env.action_space.sample())
