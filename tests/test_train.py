@@ -149,23 +149,25 @@ def test_cli_train_bad_arguments(args, needle):
 
 @pytest.mark.slow
 def test_short_training_beats_random(tmp_path):
-    """A short run's mean reward over its last tosses beats random actions' mean."""
+    """A short run's greedy tosses beat random actions on the same scenes and grasps."""
     from sb3_toss.envs.toss_env import TossEnv
 
-    config = replace(TrainConfig(), episodes=60, prior_episodes=6, seed=3)
+    config = replace(TrainConfig(), episodes=150, prior_episodes=15, seed=3)
     model = train(config, tmp_path, progress_bar=False)
-    env = TossEnv(object_name=config.object_name)
-    rng_env = TossEnv(object_name=config.object_name)
+    # The scene and grasp draws do not depend on the actions, so the same seed gives both
+    # envs the same sequence and the comparison is paired.
+    env, rng_env = TossEnv(object_name="O1"), TossEnv(object_name="O1")
     obs, _ = env.reset(seed=123)
     rng_env.reset(seed=123)
     rng_env.action_space.seed(123)
-    learned, random = [], []
-    for _ in range(150):
+    diff = []
+    for _ in range(300):
         action, _ = model.predict(obs, deterministic=True)
         obs, r, _, trunc, _ = env.step(action)
-        learned.append(r)
-        random.append(rng_env.step(rng_env.action_space.sample())[1])
+        diff.append(r - rng_env.step(rng_env.action_space.sample())[1])
         if trunc:
             obs, _ = env.reset()
             rng_env.reset()
-    assert np.mean(learned) > np.mean(random) + 0.5, (np.mean(learned), np.mean(random))
+    diff = np.asarray(diff)
+    standard_error = diff.std(ddof=1) / np.sqrt(len(diff))
+    assert diff.mean() > max(0.3, 2.0 * standard_error), (diff.mean(), standard_error)
