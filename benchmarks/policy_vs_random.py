@@ -14,12 +14,14 @@ import numpy as np
 import torch as th
 
 
-def run(model_path: str | None, object_name: str, tosses: int, seed: int) -> dict[str, float]:
+def run(
+    model_path: str | None, object_name: str, tosses: int, seed: int, paper_state: bool
+) -> dict[str, float]:
     from sb3_toss import BranchingDQN
     from sb3_toss.envs.toss_env import TossEnv
 
     model = BranchingDQN.load(model_path, device="cpu") if model_path else None
-    env = TossEnv(object_name=object_name)
+    env = TossEnv(object_name=object_name, paper_state=paper_state)
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     rewards, in_slot, dist = [], [], []
@@ -52,9 +54,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=7)
     args = parser.parse_args()
     th.set_num_threads(1)
-    learned = run(args.model, args.object, args.tosses, args.seed)
-    random = run(None, args.object, args.tosses, args.seed)
-    print(f"{args.tosses} tosses of {args.object}, env seed {args.seed}")
+    from sb3_toss import BranchingDQN
+
+    # A model trained with paper_state=True sees 4 values and tosses at one fixed slot.
+    paper_state = BranchingDQN.load(args.model, device="cpu").observation_space.shape == (4,)
+    learned = run(args.model, args.object, args.tosses, args.seed, paper_state)
+    random = run(None, args.object, args.tosses, args.seed, paper_state)
+    target = "one fixed slot (paper_state)" if paper_state else "random slots"
+    print(f"{args.tosses} tosses of {args.object} at {target}, env seed {args.seed}")
     print(f"{'':22} {'learned':>9} {'random':>9}")
     for key in learned:
         print(f"{key:22} {learned[key]:9.3f} {random[key]:9.3f}")
