@@ -415,24 +415,17 @@ def execute_place(
         + transfer_time(retreat.waypoints[-1], Q_PICK)
     )
     failure = "" if landing.separated else "did not leave the gripper"
-    return TossOutcome(
-        released=not failure,
-        d_x=abs(landing.dx),
-        d_y=abs(landing.dy),
-        d_z=landing.d_z,
-        theta_roll=math.degrees(roll),
-        theta_yaw=math.degrees(yaw_rot),
-        dx_signed=landing.dx,
-        dy_signed=landing.dy,
-        neighbour_contacts=len(touched & set(neighbours.values())),
-        wall_contacts=len(touched & world.wall_ids),
-        neighbour_push=landing.push,
-        finger_contact=finger_contact,
-        motion_time=motion_time,
-        in_slot=landing.in_slot,
-        failure=failure,
-        mode="PP",
-        extra={
+    return landing.outcome(
+        world,
+        neighbours,
+        touched,
+        roll,
+        yaw_rot,
+        finger_contact,
+        motion_time,
+        failure,
+        "PP",
+        {
             "lower_time": lower.duration,
             "retreat_time": retreat.duration,
             "slip_before_release": slip,

@@ -77,6 +77,44 @@ class Landing:
     separated: bool
     push: float
 
+    def outcome(
+        self,
+        world: World,
+        neighbours: dict[tuple[int, int], int],
+        touched: set[int],
+        roll: float,
+        yaw: float,
+        finger_contact: bool,
+        motion_time: float,
+        failure: str,
+        mode: str,
+        extra: dict[str, float],
+    ) -> TossOutcome:
+        """The outcome record of a toss or placement that ended in this landing.
+
+        ``roll`` and ``yaw`` are accumulated rotations in radians, ``touched`` the bodies
+        the box met after release.
+        """
+        return TossOutcome(
+            released=not failure,
+            d_x=abs(self.dx),
+            d_y=abs(self.dy),
+            d_z=self.d_z,
+            theta_roll=math.degrees(roll),
+            theta_yaw=math.degrees(yaw),
+            dx_signed=self.dx,
+            dy_signed=self.dy,
+            neighbour_contacts=len(touched & set(neighbours.values())),
+            wall_contacts=len(touched & world.wall_ids),
+            neighbour_push=self.push,
+            finger_contact=finger_contact,
+            motion_time=motion_time,
+            in_slot=self.in_slot,
+            failure=failure,
+            mode=mode,
+            extra=extra,
+        )
+
 
 def measure_landing(
     world: World,
@@ -211,24 +249,17 @@ def execute_toss(
         + profile.stop_time
         + transfer_time(q_stop, Q_PICK)
     )
-    return TossOutcome(
-        released=not failure,
-        d_x=abs(landing.dx),
-        d_y=abs(landing.dy),
-        d_z=landing.d_z,
-        theta_roll=math.degrees(roll),
-        theta_yaw=math.degrees(yaw),
-        dx_signed=landing.dx,
-        dy_signed=landing.dy,
-        neighbour_contacts=len(touched & set(neighbours.values())),
-        wall_contacts=len(touched & world.wall_ids),
-        neighbour_push=landing.push,
-        finger_contact=finger_contact,
-        motion_time=motion_time,
-        in_slot=landing.in_slot,
-        failure=failure,
-        mode="PT",
-        extra={
+    return landing.outcome(
+        world,
+        neighbours,
+        touched,
+        roll,
+        yaw,
+        finger_contact,
+        motion_time,
+        failure,
+        "PT",
+        {
             "release_speed": float(np.linalg.norm(release_vel)),
             "flight_time": t,
             "swing_time": profile.release_time,
