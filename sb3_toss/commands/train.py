@@ -72,15 +72,16 @@ def _config(args: argparse.Namespace):
             bad = next(v for v in args.size if v <= 0)
             raise ValueError(f"--size {bad:g}: box sides must be positive (mm)")
         changes["size_mm"] = tuple(args.size)
-    for name in ("episodes", "prior_episodes", "n_envs", "seed", "paper_state"):
+    # Flag -> smallest allowed value (paper_state is a switch).
+    for name, lowest in (("episodes", 1), ("prior_episodes", 0), ("n_envs", 1), ("seed", 0)):
         value = getattr(args, name)
         if value is not None:
-            if name != "paper_state" and value < (0 if name in ("prior_episodes", "seed") else 1):
+            if value < lowest:
                 flag = "--" + name.replace("_", "-")
-                raise ValueError(
-                    f"{flag} {value}: must be {'0 or more' if name in ('prior_episodes', 'seed') else 'at least 1'}"
-                )
+                raise ValueError(f"{flag} {value}: must be {lowest} or more")
             changes[name] = value
+    if args.paper_state:
+        changes["paper_state"] = True
     config = replace(config, **changes)
     run_dir = Path(args.run_dir or f"runs/{config.label}-seed{config.seed}")
     return config, run_dir
