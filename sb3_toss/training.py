@@ -48,6 +48,8 @@ class TrainConfig:
     :param net_arch: paper: two hidden layers of 256
     :param exploration_initial_eps: paper: 0.95
     :param exploration_final_eps: paper: 0.05
+    :param exploration_fraction: share of each stage over which epsilon falls (the paper's
+        "0.95 decreasing to 0.05" read as over the whole run: 1.0)
     :param buffer_size: replay buffer size
     :param learning_starts: tosses before the first gradient step
     :param target_update_interval: tosses between target-network updates
@@ -73,6 +75,7 @@ class TrainConfig:
     net_arch: tuple[int, ...] = (256, 256)
     exploration_initial_eps: float = 0.95
     exploration_final_eps: float = 0.05
+    exploration_fraction: float = 1.0
     buffer_size: int = 100_000
     learning_starts: int = 100
     target_update_interval: int = 500
@@ -113,6 +116,8 @@ class TrainConfig:
             raise ValueError(f"learning_rate={self.learning_rate} must be in (0, 1)")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma={self.gamma} must be in [0, 1]")
+        if not 0.0 < self.exploration_fraction <= 1.0:
+            raise ValueError(f"exploration_fraction={self.exploration_fraction} must be in (0, 1]")
         if not 0.0 <= self.exploration_final_eps <= self.exploration_initial_eps <= 1.0:
             raise ValueError(
                 f"exploration_final_eps={self.exploration_final_eps} and "
@@ -217,7 +222,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None):
         target_update_interval=config.target_update_interval,
         exploration_initial_eps=config.exploration_initial_eps,
         exploration_final_eps=config.exploration_final_eps,
-        exploration_fraction=1.0,
+        exploration_fraction=config.exploration_fraction,
         # The same gradient steps per toss whatever the number of parallel simulators.
         gradient_steps=config.gradient_steps * config.n_envs,
         td_target=config.td_target,
