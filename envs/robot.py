@@ -21,7 +21,6 @@ from .kinematics import (
 from .sim import Sim
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5)
-TOOL_LINK = 5  # link6 carries tool0 at its flange
 FINGER_JOINTS = (8, 9)
 GRASP_LINK = 10
 GRIPPER_LINK = 7

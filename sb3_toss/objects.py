@@ -43,8 +43,8 @@ class BoxObject:
     """A rectangular box, sides in metres.
 
     :param name: label used in logs and on the command line
-    :param width: side along the gripper's closing direction (m)
-    :param depth: horizontal side across the width (m)
+    :param width: horizontal side along the toss direction in its slot (m)
+    :param depth: horizontal side across the width, the one the fingers close on (m)
     :param height: vertical side (m)
     :param category: object category; a model is only shared within one category
     :param density: kg/m^3 (400 is a filled cardboard box)

@@ -299,9 +299,9 @@ def _callbacks(
                 checkpointer.save(self.model, stage)
             return True
 
-    return CallbackList(
-        [RewardCurveCallback(run_dir / "rewards.csv", stage=stage), _Periodic(), *(extra or [])]
-    )
+    # The reward log is returned too: an interrupted run flushes it before re-raising.
+    log = RewardCurveCallback(run_dir / "rewards.csv", stage=stage)
+    return CallbackList([log, _Periodic(), *(extra or [])]), log
 
 
 def train(
@@ -359,7 +359,7 @@ def train(
                     model.set_parameters(previous.get_parameters(), exact_match=True)
             state = None
             extra = callback_factory(stage) if callback_factory else None
-            callbacks = _callbacks(config, run_dir, stage, checkpointer, extra)
+            callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
             try:
                 model.learn(
                     total_timesteps=max(0, total - done),
@@ -370,7 +370,7 @@ def train(
                 )
             except BaseException:
                 # Ctrl-C or a crash: keep what the run had, then let the caller report it.
-                callbacks.callbacks[0].flush()
+                reward_log.flush()
                 checkpointer.save(model, stage)
                 raise
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
