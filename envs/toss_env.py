@@ -165,11 +165,8 @@ class TossEnv(gym.Env):
         self._steps = 0
 
     # -- scene -----------------------------------------------------------------------
-    def _patterns_for(self, slot: tuple[int, int] | None) -> list[CPattern]:
-        if slot is None:
-            return list(ALL_CPATTERNS)
-        n_walls = side_kinds(np.zeros_like(self._occupancy), *slot).count("wall")
-        return [p for p in ALL_CPATTERNS if p.n_walls == n_walls]
+    def _n_walls(self, slot: tuple[int, int]) -> int:
+        return side_kinds(np.zeros_like(self._occupancy), *slot).count("wall")
 
     def _draw_scene(self, pattern: CPattern | None, slot: tuple[int, int] | None) -> None:
         rng = self.np_random
@@ -181,10 +178,10 @@ class TossEnv(gym.Env):
                 (r, c)
                 for r in range(grid.rows)
                 for c in range(grid.cols)
-                if side_kinds(np.zeros_like(self._occupancy), r, c).count("wall") == pattern.n_walls
+                if self._n_walls((r, c)) == pattern.n_walls
             ]
             slot = slots[int(rng.integers(len(slots)))]
-        allowed = self._patterns_for(slot)
+        allowed = [p for p in ALL_CPATTERNS if p.n_walls == self._n_walls(slot)]
         if pattern is None:
             pattern = allowed[int(rng.integers(len(allowed)))]
         elif pattern not in allowed:
