@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -64,6 +65,163 @@ def forward_kinematics(q: np.ndarray, tool_offset: float = 0.0) -> np.ndarray:
     return t
 
 
+def forward_kinematics_batch(
+    q: np.ndarray, qd: np.ndarray, tool_offset: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Tool poses and velocities of the UR5e for many configurations at once.
+
+    :param q: joint angles, shape (N, 6)
+    :param qd: joint velocities, shape (N, 6)
+    :param tool_offset: tool point along the flange z axis (m)
+    :return: positions (N, 3), rotations (N, 3, 3), linear and angular velocities (N, 3),
+        all in the base frame
+    """
+    q, qd = np.atleast_2d(q), np.atleast_2d(qd)
+    n = q.shape[0]
+    t = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    axes, origins = [], []
+    for i in range(6):
+        # Joint i turns about the z axis of frame i - 1 (standard DH).
+        axes.append(t[:, :3, 2].copy())
+        origins.append(t[:, :3, 3].copy())
+        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
+        ca, sa = math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i])
+        link = np.zeros((n, 4, 4))
+        link[:, 0, 0], link[:, 0, 1], link[:, 0, 2], link[:, 0, 3] = (
+            ct,
+            -st * ca,
+            st * sa,
+            DH_A[i] * ct,
+        )
+        link[:, 1, 0], link[:, 1, 1], link[:, 1, 2], link[:, 1, 3] = (
+            st,
+            ct * ca,
+            -ct * sa,
+            DH_A[i] * st,
+        )
+        link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa, ca, DH_D[i]
+        link[:, 3, 3] = 1.0
+        t = t @ link
+    rot = t[:, :3, :3]
+    pos = t[:, :3, 3] + tool_offset * rot[:, :, 2]
+    z, o = np.stack(axes, axis=1), np.stack(origins, axis=1)  # (N, 6, 3)
+    ang = np.einsum("ni,nij->nj", qd, z)
+    lin = np.einsum("ni,nij->nj", qd, np.cross(z, pos[:, None, :] - o))
+    return pos, rot, lin, ang
+
+
+def swing_frames(
+    q: np.ndarray, qd: np.ndarray, base_position: tuple = (0.0, 0.0, 0.0), base_yaw: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Flange frames of the UR5e along a swing of joints 2-4, in closed form.
+
+    Joints 2, 3 and 4 turn about parallel axes, so with joints 1, 5 and 6 fixed the flange
+    moves as a planar linkage between two constant transforms; this is several times
+    cheaper than :func:`forward_kinematics_batch` and agrees with it to rounding.
+
+    :param q: joint angles, shape (N, 6); columns 0, 4, 5 must be the same in every row
+    :param qd: joint velocities, shape (N, 6); columns 0, 4, 5 must be zero
+    :param base_position: where the arm base stands in the frame of the results
+    :param base_yaw: the base's yaw in that frame
+    :return: positions (N, 3), rotations (N, 3, 3), linear and angular velocities (N, 3)
+        and unit quaternions (x, y, z, w) of the rotations (N, 4)
+    """
+    q, qd = np.atleast_2d(q), np.atleast_2d(qd)
+    fixed = q[:, [0, 4, 5]]
+    if np.any(fixed != fixed[0]) or np.any(qd[:, [0, 4, 5]] != 0.0):
+        raise ValueError("swing_frames needs joints 1, 5 and 6 fixed")
+    r_head, p_head, p_tail, big_c, big_s, big_k, q_cos, q_sin = _swing_constants(
+        *fixed[0], tuple(base_position), base_yaw
+    )
+    q2, q3, theta = q[:, 1], q[:, 1] + q[:, 2], q[:, 1] + q[:, 2] + q[:, 3]
+    w2, w3, wt = qd[:, 1], qd[:, 1] + qd[:, 2], qd[:, 1] + qd[:, 2] + qd[:, 3]
+    c2, s2, c3, s3 = np.cos(q2), np.sin(q2), np.cos(q3), np.sin(q3)
+    ct, st = np.cos(theta), np.sin(theta)
+    a2, a3 = DH_A[1], DH_A[2]
+    zero = np.zeros(len(q))
+    # After joint 1: the linkage's end plus the tail's offset turned by theta about z.
+    off = np.stack([ct * p_tail[0] - st * p_tail[1], st * p_tail[0] + ct * p_tail[1], zero], 1)
+    local = np.stack([a2 * c2 + a3 * c3, a2 * s2 + a3 * s3, zero + DH_D[3]], 1) + off
+    local_v = np.stack(
+        [
+            -a2 * s2 * w2 - a3 * s3 * w3 - wt * off[:, 1],
+            a2 * c2 * w2 + a3 * c3 * w3 + wt * off[:, 0],
+            zero,
+        ],
+        1,
+    )
+    local[:, 2] += p_tail[2]
+    rot = ct[:, None, None] * big_c + st[:, None, None] * big_s + big_k
+    quat = np.cos(theta / 2)[:, None] * q_cos + np.sin(theta / 2)[:, None] * q_sin
+    pos = p_head + local @ r_head.T
+    lin = local_v @ r_head.T
+    ang = wt[:, None] * r_head[:, 2]
+    return pos, rot, lin, ang, quat
+
+
+@functools.lru_cache(maxsize=256)
+def _swing_constants(
+    q1: float, q5: float, q6: float, base_position: tuple, base_yaw: float
+) -> tuple[np.ndarray, ...]:
+    """The parts of :func:`swing_frames` fixed by joints 1, 5 and 6 (one set per slot)."""
+    base = dh_transform(base_yaw, 0.0, 0.0, 0.0)
+    base[:3, 3] = base_position
+    head = base @ dh_transform(q1, DH_D[0], DH_A[0], DH_ALPHA[0])
+    # Joint 4's frame ends with Tz(d4) Rx(alpha4); what follows it is constant too.
+    tail = dh_transform(0.0, 0.0, 0.0, DH_ALPHA[3]) @ (
+        dh_transform(q5, DH_D[4], DH_A[4], DH_ALPHA[4])
+        @ dh_transform(q6, DH_D[5], DH_A[5], DH_ALPHA[5])
+    )
+    r_head, p_head = head[:3, :3], head[:3, 3]
+    r_tail, p_tail = tail[:3, :3], tail[:3, 3]
+    # r_head Rz(theta) r_tail = cos(theta) C + sin(theta) S + K for constant C, S, K.
+    h0, h1, h2 = r_head[:, 0], r_head[:, 1], r_head[:, 2]
+    big_c = np.outer(h0, r_tail[0]) + np.outer(h1, r_tail[1])
+    big_s = np.outer(h1, r_tail[0]) - np.outer(h0, r_tail[1])
+    big_k = np.outer(h2, r_tail[2])
+    # Likewise the quaternion: q_head (cos(theta/2) + sin(theta/2) k) q_tail.
+    qh, qt = rotation_quaternions(r_head[None])[0], rotation_quaternions(r_tail[None])[0]
+    q_cos = quaternion_product(qh, qt)
+    q_sin = quaternion_product(quaternion_product(qh, np.array([0.0, 0.0, 1.0, 0.0])), qt)
+    return r_head, p_head, p_tail, big_c, big_s, big_k, q_cos, q_sin
+
+
+def quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (x, y, z, w)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def rotation_quaternions(rot: np.ndarray) -> np.ndarray:
+    """Unit quaternions (x, y, z, w) of rotation matrices, shape (N, 3, 3) -> (N, 4)."""
+    m = rot
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    # Four candidate forms; each row uses the best-conditioned one (largest pivot).
+    pivots = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], -1)
+    a, b = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0]
+    c, xy = m[:, 1, 0] - m[:, 0, 1], m[:, 0, 1] + m[:, 1, 0]
+    xz, yz = m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    cand = np.stack(
+        [
+            np.stack([a, b, c, pivots[:, 0]], -1),
+            np.stack([pivots[:, 1], xy, xz, a], -1),
+            np.stack([xy, pivots[:, 2], yz, b], -1),
+            np.stack([xz, yz, pivots[:, 3], c], -1),
+        ],
+        axis=1,
+    )
+    q = cand[np.arange(len(m)), np.argmax(pivots, axis=1)]
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
 @dataclass(frozen=True)
 class SwingProfile:
     """Time law of a straight joint-space swing that passes its end point at speed.
@@ -124,6 +282,22 @@ class SwingProfile:
             tb = min(t - t_rel, v / a)
             u, du = 1.0 + v * tb - 0.5 * a * tb * tb, v - a * tb
         return self.q_start + u * self._delta, du * self._delta
+
+    def sample_many(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`sample` at many times at once: positions and velocities, shape (N, 6)."""
+        a, v = self.path_acceleration, self.path_speed
+        t_acc, t_rel = v / a, self.release_time
+        t = np.asarray(times, dtype=float)
+        tb = np.clip(t - t_rel, 0.0, v / a)
+        u = np.where(
+            t <= t_acc,
+            0.5 * a * t * t,
+            np.where(
+                t <= t_rel, 0.5 * a * t_acc**2 + v * (t - t_acc), 1.0 + v * tb - 0.5 * a * tb * tb
+            ),
+        )
+        du = np.where(t <= t_acc, a * t, np.where(t <= t_rel, v, v - a * tb))
+        return self.q_start + u[:, None] * self._delta, du[:, None] * self._delta
 
     @cached_property
     def _delta(self) -> np.ndarray:

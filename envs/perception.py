@@ -200,7 +200,8 @@ def world_categories(world: World) -> dict[int, str]:
     """Category of each body of a world that a segmenter should report."""
     cats = {b: BOX for b in world.pool}
     cats.update({w: CONTAINER for w in world.wall_ids})
-    cats[world.arm.body] = ROBOT
+    for body in world.arm.bodies:
+        cats[body] = ROBOT
     return cats
 
 

@@ -29,11 +29,10 @@ from .kinematics import (
     MAX_JOINT_SPEED,
     forward_kinematics,
 )
-from .robot import PAD_FRICTION, GraspState, grip_force, gripper_time, transfer_time
+from .robot import PAD_FRICTION, Arm, GraspState, grip_force, gripper_time, transfer_time
 from .scene import SHELF_HEIGHT, WALL_HEIGHT, World
 from .toss import CARTESIAN_SPEED, Q_PICK, box_in_grasp, measure_landing, pick_time
 
-FINGER_LINKS = (8, 9)
 # Finger tips below the grasp point (pad centre): the fingers run FINGER_LENGTH from the
 # gripper body, the grasp point sits GRASP_DEPTH - GRIPPER_BODY into them.
 FINGER_TIP_BELOW_GRASP = FINGER_LENGTH - (GRASP_DEPTH - GRIPPER_BODY)
@@ -309,6 +308,8 @@ def execute_place(
     pick, the transfer from the pick station to above the slot, the lowering, the opening,
     the retreat and the return, under the same limits as the toss.
     """
+    if not isinstance(world.arm, Arm):
+        raise ValueError("a placement needs the full arm: World(..., arm='full')")
     sim, arm, obj, grid = world.sim, world.arm, world.obj, world.grid
     neighbours = neighbours or {}
     dt = sim.timestep
@@ -366,8 +367,8 @@ def execute_place(
             yaw_rot += abs(float(ang[2])) * dt
         if k % settings.contact_every == 0:
             for body, link in sim.contact_bodies(box):
-                if body == arm.body:
-                    finger_contact = finger_contact or (released and link in FINGER_LINKS)
+                if body in arm.bodies:
+                    finger_contact = finger_contact or (released and arm.is_finger(body, link))
                 else:
                     touched.add(body)
 

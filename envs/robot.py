@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .kinematics import (
+    FINGER_LENGTH,
     GRASP_DEPTH,
     GRIP_FORCE_MAX,
+    GRIPPER_BODY,
     GRIPPER_SPEED,
     GRIPPER_STROKE,
     JOINT_EFFORT,
@@ -17,6 +20,7 @@ from .kinematics import (
     MAX_JOINT_SPEED,
     SwingProfile,
     move_time,
+    swing_frames,
 )
 from .sim import Sim
 
@@ -25,6 +29,32 @@ FINGER_JOINTS = (8, 9)
 GRASP_LINK = 10
 GRIPPER_LINK = 7
 GRIPPER_COM_Z = 0.06  # inertial origin of gripper_base in the URDF
+GRIPPER_MASS = 0.7
+GRIPPER_INERTIA = (0.0012, 0.0012, 0.0008)
+# The hand alone (see Hand), shaped as the URDF's gripper: housing and finger boxes, their
+# centres along the flange z axis.
+PALM_HALF = (0.035, 0.08, GRIPPER_BODY / 2)
+PALM_CENTER_Z = GRIPPER_BODY / 2
+FINGER_HALF = (0.0135, 0.008, FINGER_LENGTH / 2)
+FINGER_CENTER_Z = GRIPPER_BODY + FINGER_LENGTH / 2
+BASE_RADIUS, BASE_HEIGHT = 0.075, 0.09
+HAND_COLOR = (0.1, 0.1, 0.1, 1.0)
+# Heavy enough that the box's pull (at most 250 N) changes a part's velocity by under
+# 1 mm/s in a step, as the arm's motors would not let it.
+HAND_MASS = 1000.0
+HAND_PARK = (3.0, -3.0, 0.5)
+PALM_INERTIA = tuple(
+    HAND_MASS / 3 * (b * b + c * c) for b, c in ((0.08, 0.065), (0.035, 0.065), (0.035, 0.08))
+)
+# A released box this far from the grasp point can no longer meet the gripper: measured on
+# the full arm, a box never comes back to it (see Hand).
+CLEAR_DISTANCE = 0.3
+# Measured on the full arm: the motors end each step one step ahead of the set-point's
+# position; the finger motors close a fifth of the gap to their target per step and are
+# still within 0.01 mm after 40 steps.
+TRACKING_LEAD_STEPS = 1.0
+FINGER_GAIN = 0.2
+FINGER_SETTLE_STEPS = 40
 # The shoulder-to-wrist lateral offset (DH d4): the swing plane of joints 2-4 passes this
 # far beside the base axis.
 SWING_PLANE_OFFSET = 0.1333
@@ -33,6 +63,10 @@ PAD_FRICTION = 0.6
 # A position-controlled gripper squeezes harder the further its commanded width is below the
 # box: 15 N per mm, saturating at the 2F-140's 125 N.
 GRIP_STIFFNESS = 15000.0
+
+
+#: ``advance(i, n, box_position=None, on_step=None)``: see :meth:`Robot.follow`
+Advance = Callable[[int, int, Sequence[float] | None, Callable[[int], None] | None], None]
 
 
 def grip_force(opening_width: float, box_thickness: float) -> float:
@@ -57,24 +91,36 @@ class GraspState:
     width: float
 
 
-class Arm:
-    """The arm and gripper of one :class:`~sb3_toss.envs.sim.Sim`.
+class Robot:
+    """What the full arm and the hand alone share: the arm's geometry (aiming, the swing
+    plane, tool-down configurations) and the friction-limited grasp.
 
     :param sim: the physics client wrapper
     :param base_position: world position of the arm base
     :param yaw: base yaw; pi makes joint 1 = 0 point the arm along world +x
     """
 
-    def __init__(self, sim: Sim, base_position: tuple[float, float, float], yaw: float = math.pi):
+    #: the two finger links of :attr:`body`
+    finger_links: tuple[int, ...] = ()
+
+    def __init__(self, sim: Sim, base_position: tuple[float, float, float], yaw: float):
         self.sim = sim
         self.base = np.asarray(base_position, dtype=float)
         self.yaw = yaw
-        self.body = sim.load_asset("ur5e_2f140.urdf", base_position, yaw)
-        sim.set_joint_damping(self.body, ARM_JOINTS, 0.0)
-        for link in FINGER_JOINTS:
-            sim.set_friction(self.body, link, PAD_FRICTION)
+        self.body = -1
+        #: every body of the robot (a box touching one has touched the robot, nothing else)
+        self.bodies: frozenset[int] = frozenset()
         self.grasp_constraint: int | None = None
         self.held: int | None = None
+
+    def is_finger(self, body: int, link: int) -> bool:
+        """Whether (``body``, ``link``) is one of the two fingers."""
+        return body == self.body and link in self.finger_links
+
+    def _finger_collisions(self, box: int, on: bool) -> None:
+        # While held, the constraint stands in for the pads' friction.
+        for link in self.finger_links:
+            self.sim.set_collision(self.body, link, box, -1, on)
 
     # -- configurations -----------------------------------------------------------
     def aim(self, target_xy: np.ndarray) -> float:
@@ -99,6 +145,88 @@ class Arm:
         q5, q6 = self.wrist(q1)
         return np.array([q1, q234[0], q234[1], q234[2], q5, q6])
 
+    # -- motion -----------------------------------------------------------------------
+    def reset(self, q: np.ndarray, finger_half: float = GRIPPER_STROKE / 2) -> None:
+        """Put the gripper where the arm has it at ``q``, at rest, and hold it there."""
+        raise NotImplementedError
+
+    def follow(self, profile: SwingProfile, times: np.ndarray) -> Advance:
+        """Plan a swing; the returned ``advance(i, n, box_position=None, on_step=None)``
+        runs physics steps ``i`` to ``i + n - 1``, the gripper following ``profile`` to
+        ``times[i]`` during step ``i`` (past the end it holds the last pose), and calls
+        ``on_step(i + 1)`` after each step. ``box_position`` is the released box's
+        position, for a stand-in that need not follow once the box is away."""
+        raise NotImplementedError
+
+    def drive_fingers(self, half_width: float) -> None:
+        hw = float(np.clip(half_width, 0.0, GRIPPER_STROKE / 2))
+        self.sim.drive_joints(
+            self.body,
+            self.finger_links,
+            (hw, hw),
+            (0.0, 0.0),
+            (GRIP_FORCE_MAX,) * 2,
+            position_gain=0.2,
+        )
+
+    def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of the grasp point (the pads' centre)."""
+        raise NotImplementedError
+
+    # -- grasp ----------------------------------------------------------------------
+    def _create_grasp_constraint(self, box: int, link: int) -> None:
+        # On the heavy gripper housing, not the massless grasp-point link: a constraint on a
+        # near-zero-mass link makes the multibody solver unstable.
+        self.grasp_constraint = self.sim.create_fixed_constraint(
+            self.body, link, box, (0.0, 0.0, GRASP_DEPTH - GRIPPER_COM_Z)
+        )
+
+    def prepare_grasp(self, box: int) -> None:
+        """Create the (inactive) grasp constraint on ``box``; do it before saving the world
+        state, since a restored state must contain the same constraints."""
+        raise NotImplementedError
+
+    def attach(self, box: int, box_in_grasp: tuple[np.ndarray, np.ndarray], force: float) -> None:
+        """Hold ``box`` at ``box_in_grasp`` (pose in the grasp frame) with a grip that can
+        pull at most ``force`` newtons: a friction limit, never an unbreakable weld."""
+        if self.grasp_constraint is None:
+            raise RuntimeError("prepare_grasp() must run before the world state is saved")
+        pos, orn = self.sim.invert(*box_in_grasp)
+        gp, go = self.grasp_pose()
+        self.sim.set_pose(box, *self.sim.multiply(gp, go, *box_in_grasp))
+        self.sim.set_constraint(self.grasp_constraint, force, pos, orn)
+        self._finger_collisions(box, False)
+        self.held = box
+
+    def release(self) -> None:
+        """Open the gripper: the constraint lets go and the fingers move apart."""
+        if self.grasp_constraint is not None:
+            self.sim.set_constraint(self.grasp_constraint, 0.0)
+        if self.held is not None:
+            self._finger_collisions(self.held, True)
+        self.drive_fingers(GRIPPER_STROKE / 2)
+        self.held = None
+
+
+class Arm(Robot):
+    """The full arm and gripper of one :class:`~sb3_toss.envs.sim.Sim`: joint motors track
+    every motion, the arm's links are in the solver. Placements always use it.
+
+    :param sim: the physics client wrapper
+    :param base_position: world position of the arm base
+    :param yaw: base yaw; pi makes joint 1 = 0 point the arm along world +x
+    """
+
+    finger_links = FINGER_JOINTS
+
+    def __init__(self, sim: Sim, base_position: tuple[float, float, float], yaw: float = math.pi):
+        super().__init__(sim, base_position, yaw)
+        self.body = sim.load_asset("ur5e_2f140.urdf", base_position, yaw)
+        self.bodies = frozenset({self.body})
+        sim.set_joint_damping(self.body, ARM_JOINTS, 0.0)
+        for link in FINGER_JOINTS:
+            sim.set_friction(self.body, link, PAD_FRICTION)
+
     def reset(self, q: np.ndarray, finger_half: float = GRIPPER_STROKE / 2) -> None:
         """Teleport the arm to ``q`` at rest and hold it there with the motors."""
         self.sim.reset_joints(self.body, ARM_JOINTS, q)
@@ -113,16 +241,18 @@ class Arm:
         """One trajectory sample to the joint motors (torque-limited as the UR5e)."""
         self.sim.drive_joints(self.body, ARM_JOINTS, q, qd, JOINT_EFFORT)
 
-    def drive_fingers(self, half_width: float) -> None:
-        hw = float(np.clip(half_width, 0.0, GRIPPER_STROKE / 2))
-        self.sim.drive_joints(
-            self.body,
-            FINGER_JOINTS,
-            (hw, hw),
-            (0.0, 0.0),
-            (GRIP_FORCE_MAX,) * 2,
-            position_gain=0.2,
-        )
+    def follow(self, profile: SwingProfile, times: np.ndarray) -> Advance:
+        n_plan, sim = len(times), self.sim
+
+        def advance(i: int, n: int, box_position=None, on_step=None) -> None:
+            for j in range(i, i + n):
+                if j < n_plan:  # past the end the motors hold their last set-point
+                    self.drive(*profile.sample(float(times[j])))
+                sim.step()
+                if on_step is not None:
+                    on_step(j + 1)
+
+        return advance
 
     def joint_positions(self) -> np.ndarray:
         return self.sim.joint_positions(self.body, ARM_JOINTS)
@@ -130,39 +260,224 @@ class Arm:
     def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return self.sim.link_pose(self.body, GRASP_LINK)
 
-    # -- grasp ----------------------------------------------------------------------
     def prepare_grasp(self, box: int) -> None:
-        """Create the (inactive) grasp constraint on ``box``; do it before saving the world
-        state, since a restored state must contain the same constraints."""
-        # On the heavy gripper housing, not the massless grasp-point link: a constraint on a
-        # near-zero-mass link makes the multibody solver unstable.
-        self.grasp_constraint = self.sim.create_fixed_constraint(
-            self.body, GRIPPER_LINK, box, (0.0, 0.0, GRASP_DEPTH - GRIPPER_COM_Z)
-        )
+        self._create_grasp_constraint(box, GRIPPER_LINK)
 
-    def attach(self, box: int, box_in_grasp: tuple[np.ndarray, np.ndarray], force: float) -> None:
-        """Hold ``box`` at ``box_in_grasp`` (pose in the grasp frame) with a grip that can
-        pull at most ``force`` newtons: a friction limit, never an unbreakable weld."""
-        if self.grasp_constraint is None:
-            raise RuntimeError("prepare_grasp() must run before the world state is saved")
-        pos, orn = self.sim.invert(*box_in_grasp)
-        gp, go = self.grasp_pose()
-        self.sim.set_pose(box, *self.sim.multiply(gp, go, *box_in_grasp))
-        self.sim.set_constraint(self.grasp_constraint, force, pos, orn)
-        for link in FINGER_JOINTS:
-            # The constraint stands in for the pads' friction while held.
-            self.sim.set_collision(self.body, link, box, -1, False)
-        self.held = box
+
+class Hand(Robot):
+    """The gripper alone, moved along the arm's forward kinematics: the fast toss's
+    stand-in for the arm.
+
+    From the start angles on, only the gripper, the box and what the box touches decide a
+    toss, and the arm's joints follow their time laws closely, so the housing and the two
+    fingers are bodies given, step by step, the poses and velocities that the arm's
+    kinematics give them, and the arm's links stay out of the solver. What the full arm
+    shows (1,000 random tosses, see the README) decides what is kept: its links beyond the
+    gripper touch nothing but their pedestal, the fingers touch nothing while the box is
+    held, and a box touches only the housing, the fingers and the arm's base (kept here
+    as a static cylinder). So the fingers join at release, opening as the full arm's
+    finger motors open them, and once the box is :data:`CLEAR_DISTANCE` away the hand
+    leaves the scene. The parts are heavy (:data:`HAND_MASS`), so the box moves them no
+    more than it moves the motor-driven arm, and static whenever they are not moving. The
+    grasp constraint, the shapes and the frictions are those of the full arm.
+
+    :param sim: the physics client wrapper
+    :param base_position: world position of the (absent) arm base
+    :param yaw: base yaw, as for :class:`Arm`
+    """
+
+    def __init__(self, sim: Sim, base_position: tuple[float, float, float], yaw: float = math.pi):
+        super().__init__(sim, base_position, yaw)
+        # The housing is a multibody (a base without joints): the grasp constraint from it
+        # to the multibody box is then as stable as the full arm's.
+        part = {"mass": HAND_MASS, "rgba": HAND_COLOR, "restitution": 0.0, "spinning": 0.0}
+        self.palm = sim.create_box(PALM_HALF, HAND_PARK, friction=0.5, maximal=False, **part)
+        self.fingers = tuple(
+            sim.create_box(FINGER_HALF, HAND_PARK, friction=PAD_FRICTION, **part) for _ in range(2)
+        )
+        x, y, z = base_position
+        shoulder = sim.create_cylinder(BASE_RADIUS, BASE_HEIGHT, (x, y, z + BASE_HEIGHT / 2))
+        self.body = self.palm
+        self.bodies = frozenset({self.palm, *self.fingers, shoulder})
+        for finger in self.fingers:
+            sim.set_collision(self.palm, -1, finger, -1, False)
+        sim.set_collision(self.fingers[0], -1, self.fingers[1], -1, False)
+        dt = sim.timestep
+        self._gravity = float(-sim.gravity * dt)
+        self._moving: set[int] = {self.palm, *self.fingers}
+        self._finger_half = GRIPPER_STROKE / 2
+        self._plan: dict[str, np.ndarray] = {}
+        self._states: list[list] = []
+        self._grasp_points: list[list[float]] = []
+        self._next = 0
+        self._freeze(self._moving)
+
+    def is_finger(self, body: int, link: int) -> bool:
+        return body in self.fingers
+
+    # -- the parts in the solver ------------------------------------------------------
+    def _freeze(self, parts: set[int]) -> None:
+        """Make ``parts`` static (no solver cost while they are not moving)."""
+        for b in parts & self._moving:
+            self.sim.set_mass(b, 0.0)
+        self._moving -= parts
+
+    def _thaw(self, parts: set[int]) -> None:
+        for b in parts - self._moving:
+            if b == self.palm:  # a multibody base needs its inertia given with the mass
+                self.sim.set_inertia(b, -1, HAND_MASS, PALM_INERTIA)
+            else:
+                self.sim.set_mass(b, HAND_MASS)
+        self._moving |= parts
+
+    def _leave(self) -> None:
+        """Take the hand out of the scene for the rest of the toss."""
+        self._freeze(self._moving)
+        for b in (self.palm, *self.fingers):
+            self.sim.set_pose(b, HAND_PARK)
+        self._states = []
+
+    # -- kinematics -----------------------------------------------------------------------
+    def _kinematics(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """World frames of the flange for the arm ending step i at ``q[i + 1]`` moving at
+        ``qd[i + 1]``; row 0 is where it starts step 0."""
+        pos, rot, lin, ang, quat = swing_frames(q, qd, tuple(self.base), self.yaw)
+        self._plan = {
+            "pos": pos[1:],
+            "lin": lin[1:],
+            "ang": ang[1:],
+            "y": rot[1:, :, 1],
+            "z": rot[1:, :, 2],
+            # A step starts in the orientation the previous one ended in.
+            "quat": quat[:-1],
+        }
+
+    def _part_states(
+        self, k: dict[str, np.ndarray], y: np.ndarray, z: float, rate: np.ndarray | None
+    ) -> list:
+        """Per-step commands (position, quaternion, linear and angular velocity) for a part
+        centred ``y`` (N,) and ``z`` along the flange's y and z axes, ``y`` changing at
+        ``rate`` (N,)."""
+        lever = y[:, None] * k["y"] + z * k["z"]
+        w = k["ang"]
+        lin = k["lin"] + np.stack(
+            [
+                w[:, 1] * lever[:, 2] - w[:, 2] * lever[:, 1],
+                w[:, 2] * lever[:, 0] - w[:, 0] * lever[:, 2],
+                w[:, 0] * lever[:, 1] - w[:, 1] * lever[:, 0],
+            ],
+            axis=1,
+        )
+        if rate is not None:
+            lin += rate[:, None] * k["y"]
+        # The step integrates the position with the set velocity, so it starts one step
+        # back; gravity is pre-paid in the velocity, as the arm's motors hold the hand up.
+        start = k["pos"] + lever - lin * self.sim.timestep
+        lin[:, 2] += self._gravity
+        return list(zip(start.tolist(), k["quat"].tolist(), lin.tolist(), w.tolist(), strict=True))
+
+    # -- motion -----------------------------------------------------------------------------
+    def reset(self, q: np.ndarray, finger_half: float = GRIPPER_STROKE / 2) -> None:
+        """Put the housing where the arm has it at ``q``, at rest; the fingers join at
+        release (see the class notes)."""
+        q = np.asarray(q, dtype=float)
+        self._freeze(set(self.fingers))
+        self._thaw({self.palm})
+        self._finger_half = finger_half
+        self._q_rest = q
+        self._kinematics(np.vstack([q, q]), np.zeros((2, 6)))
+        (state,) = self._part_states(self._plan, np.zeros(1), PALM_CENTER_Z, None)
+        self.sim.set_base_state(self.palm, *state)
+
+    def follow(self, profile: SwingProfile, times: np.ndarray) -> Advance:
+        """Plan the housing (and, after :meth:`release`, the fingers); see
+        :meth:`Robot.follow`. Once the released box is :data:`CLEAR_DISTANCE` from the
+        grasp point, the hand leaves; once the plan is over, it stays where it stopped."""
+        # After the arm stops, the fingers may still be opening: hold the pose that long.
+        t = np.concatenate([[0.0], times, np.full(FINGER_SETTLE_STEPS, times[-1])])
+        q, qd = profile.sample_many(t)
+        qd[len(times) + 1 :] = 0.0
+        # The arm's motors reach a set-point's velocity within the step and end it one step
+        # ahead of its position (measured on the full arm); the hand moves the same way.
+        q[1:] += TRACKING_LEAD_STEPS * self.sim.timestep * qd[1:]
+        q[0] = self._q_rest
+        self._kinematics(q, qd)
+        k = self._plan
+        n_plan = len(t) - 1
+        self._commands = [
+            [(self.palm, *c)] for c in self._part_states(k, np.zeros(n_plan), PALM_CENTER_Z, None)
+        ]
+        grasp = (k["pos"] + GRASP_DEPTH * k["z"]).tolist()
+        self._active = True
+        sim = self.sim
+
+        def advance(i: int, n: int, box_position=None, on_step=None) -> None:
+            if self._active and box_position is not None and i < n_plan:
+                if math.dist(box_position, grasp[i]) > CLEAR_DISTANCE:
+                    self._leave()
+            for j in range(i, i + n):
+                if not self._active:
+                    sim.step()
+                elif j < n_plan:
+                    self._next = j + 1
+                    sim.step_driven(self._commands[j])
+                else:
+                    self._freeze(self._moving)  # at rest where the arm stopped
+                    self._active = False
+                    sim.step()
+                if on_step is not None:
+                    on_step(j + 1)
+
+        return advance
+
+    def _leave(self) -> None:
+        """Take the hand out of the scene for the rest of the toss."""
+        self._freeze(self._moving)
+        for b in (self.palm, *self.fingers):
+            self.sim.set_pose(b, HAND_PARK)
+        self._active = False
 
     def release(self) -> None:
-        """Open the gripper: the constraint lets go and the fingers move apart."""
-        if self.grasp_constraint is not None:
-            self.sim.set_constraint(self.grasp_constraint, 0.0)
-        if self.held is not None:
-            for link in FINGER_JOINTS:
-                self.sim.set_collision(self.body, link, self.held, -1, True)
-        self.drive_fingers(GRIPPER_STROKE / 2)
-        self.held = None
+        """Let go; the fingers join, opening as the full arm's finger motors open them:
+        each step closes :data:`FINGER_GAIN` of the gap to the full stroke."""
+        super().release()
+        r = self._next
+        n = len(self._plan["pos"])
+        if r >= n or not self._active:
+            return
+        j = np.arange(1, n - r + 1)
+        target, x0 = GRIPPER_STROKE / 2, self._finger_half
+        half = target + (x0 - target) * (1.0 - FINGER_GAIN) ** j
+        rate = np.diff(np.concatenate([[x0], half])) / self.sim.timestep
+        # Both fingers in one pass: rows of the right finger follow those of the left.
+        tail = {key: np.concatenate([v[r:], v[r:]]) for key, v in self._plan.items()}
+        y = np.concatenate([half + FINGER_HALF[1], -(half + FINGER_HALF[1])])
+        states = self._part_states(tail, y, FINGER_CENTER_Z, np.concatenate([rate, -rate]))
+        left, right = self.fingers
+        m = n - r
+        for i in range(m):
+            self._commands[r + i] += [(left, *states[i]), (right, *states[m + i])]
+        self._thaw(set(self.fingers))
+
+    def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = self.sim.pose(self.palm)
+        return self.sim.multiply(pos, orn, (0.0, 0.0, GRASP_DEPTH - PALM_CENTER_Z), (0, 0, 0, 1))
+
+    def prepare_grasp(self, box: int) -> None:
+        self.grasp_constraint = self.sim.create_fixed_constraint(
+            self.palm, -1, box, (0.0, 0.0, GRASP_DEPTH - PALM_CENTER_Z)
+        )
+        for finger in self.fingers:
+            self.sim.set_collision(finger, -1, box, -1, False)
+
+    def _finger_collisions(self, box: int, on: bool) -> None:
+        # Changing a collision filter between rigid bodies breaks the world's saved state,
+        # so the fingers never touch the box in the hand (prepare_grasp) and the world hands
+        # a released box's flight to a twin that they do touch.
+        pass
+
+    def drive_fingers(self, half_width: float) -> None:
+        """The fingers follow their plan (see :meth:`release`); nothing to command."""
 
 
 def swing(q_start: np.ndarray, q_release: np.ndarray) -> SwingProfile:

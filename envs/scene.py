@@ -8,7 +8,7 @@ import numpy as np
 
 from sb3_toss.objects import BoxObject
 
-from .robot import Arm
+from .robot import Arm, Hand, Robot
 from .sim import Sim
 
 SHELF_HEIGHT = 0.30  # placement surface (SPEC section 1)
@@ -21,6 +21,7 @@ SLOT_CLEARANCE = 0.006
 CONTAINER_NEAR_EDGE = 0.28  # inner edge of the container nearest the arm, along x
 PICK_STATION = (0.0, -0.45)
 PARK_ORIGIN = (-3.0, -3.0)
+ARM_MODELS = ("full", "hand")
 
 BOX_COLOR = (0.78, 0.58, 0.36, 1.0)
 HELD_COLOR = (0.95, 0.45, 0.1, 1.0)
@@ -84,20 +85,30 @@ class World:
     pool of ``rows * cols + 1`` boxes (one for every slot plus the one in the hand), parked
     far away when unused. Resets restore the saved state instead of rebuilding.
 
+    ``arm="hand"`` builds the world of the fast toss: the gripper alone, moved along the
+    arm's kinematics (:class:`~sb3_toss.envs.robot.Hand`), in place of the articulated arm,
+    whose links would otherwise cost most of every physics step. Such a world can toss but
+    not place.
+
     :param obj: the object (box size) the container is sized for
     :param sim: an existing physics client, or None to create one
+    :param arm: ``"full"`` (the articulated arm, needed for placements) or ``"hand"``
     """
 
-    def __init__(self, obj: BoxObject, sim: Sim | None = None) -> None:
+    def __init__(self, obj: BoxObject, sim: Sim | None = None, arm: str = "full") -> None:
+        if arm not in ARM_MODELS:
+            raise ValueError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
         self.sim = sim or Sim()
         self.obj = obj
+        self.arm_model = arm
         self.grid = Grid(obj)
         s = self.sim
         self.floor = s.create_box((3.0, 3.0, 0.01), (0.0, 0.0, -0.01), friction=0.6)
         s.create_box(
             (0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR
         )
-        self.arm = Arm(s, (0.0, 0.0, PEDESTAL_HEIGHT))
+        robot = Arm if arm == "full" else Hand
+        self.arm: Robot = robot(s, (0.0, 0.0, PEDESTAL_HEIGHT))
         h = SHELF_HEIGHT
         s.create_box(
             (0.16, 0.16, h / 2), (PICK_STATION[0], PICK_STATION[1], h / 2), rgba=SHELF_COLOR
@@ -148,8 +159,9 @@ class World:
         )
         self.held_box = self.pool[-1]
         self.slot_boxes = self.pool[:-1]
-        # The held box is a multibody and CCD ignores those, so at release the flight is
-        # handed to this maximal-coordinates twin, which cannot tunnel a wall.
+        # At release the box hands its flight to a maximal-coordinates twin: CCD ignores
+        # multibodies, and the hand's fingers never touch the held box (see
+        # Hand.prepare_grasp) but must touch a released one.
         self.flyer = s.create_box(
             half, self.park_position(n_slots + 1), mass=obj.mass, rgba=HELD_COLOR, ccd=True
         )

@@ -51,6 +51,7 @@ class Sim:
     def __init__(self, timestep: float = TIMESTEP, gravity: float = -9.81) -> None:
         self.client = pb.connect(pb.DIRECT)
         self.timestep = timestep
+        self.gravity = gravity
         pb.setTimeStep(timestep, physicsClientId=self.client)
         pb.setGravity(0.0, 0.0, gravity, physicsClientId=self.client)
         # Deterministic pair order makes a replay after restoreState exact; 10 solver
@@ -85,15 +86,17 @@ class Sim:
         self.time += n * self.timestep
 
     # -- bodies ------------------------------------------------------------------
-    def load_asset(self, name: str, position: Sequence[float], yaw: float = 0.0) -> int:
-        """Load a URDF shipped in ``sb3_toss/envs/assets`` with a fixed base."""
+    def load_asset(
+        self, name: str, position: Sequence[float], yaw: float = 0.0, fixed_base: bool = True
+    ) -> int:
+        """Load a URDF shipped in ``sb3_toss/envs/assets``, by default with a fixed base."""
         path = resources.files("sb3_toss.envs") / "assets" / name
         with resources.as_file(path) as urdf:
             return pb.loadURDF(
                 str(urdf),
                 basePosition=position,
                 baseOrientation=pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
-                useFixedBase=True,
+                useFixedBase=fixed_base,
                 flags=pb.URDF_USE_INERTIA_FROM_FILE,
                 physicsClientId=self.client,
             )
@@ -107,6 +110,8 @@ class Sim:
         friction: float = 0.5,
         ccd: bool = False,
         maximal: bool = True,
+        restitution: float = 0.05,
+        spinning: float = 0.001,
     ) -> int:
         """Create a box; ``mass=0`` makes it static.
 
@@ -133,9 +138,9 @@ class Sim:
             body,
             -1,
             lateralFriction=friction,
-            restitution=0.05,
+            restitution=restitution,
             rollingFriction=0.0,
-            spinningFriction=0.001,
+            spinningFriction=spinning,
             physicsClientId=self.client,
         )
         if ccd:
@@ -149,6 +154,32 @@ class Sim:
                 physicsClientId=self.client,
             )
         return body
+
+    def create_cylinder(
+        self,
+        radius: float,
+        height: float,
+        position: Sequence[float],
+        rgba: Sequence[float] = (0.7, 0.72, 0.75, 1.0),
+    ) -> int:
+        """A static upright cylinder."""
+        col = pb.createCollisionShape(
+            pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=self.client
+        )
+        vis = pb.createVisualShape(
+            pb.GEOM_CYLINDER,
+            radius=radius,
+            length=height,
+            rgbaColor=rgba,
+            physicsClientId=self.client,
+        )
+        return pb.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=position,
+            physicsClientId=self.client,
+        )
 
     def set_friction(self, body: int, link: int, friction: float) -> None:
         pb.changeDynamics(body, link, lateralFriction=friction, physicsClientId=self.client)
@@ -182,12 +213,53 @@ class Sim:
         pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
         pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
+    def set_base_state(
+        self,
+        body: int,
+        position: Sequence[float],
+        orientation: Sequence[float],
+        linear: Sequence[float],
+        angular: Sequence[float],
+    ) -> None:
+        """Set a body's base pose and velocity at once (a kinematically driven body)."""
+        pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
+        pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
+
+    def step_driven(self, commands: Sequence[tuple]) -> None:
+        """Set (body, position, orientation, linear, angular) of driven bodies, then step."""
+        c = self.client
+        for body, pos, orn, lin, ang in commands:
+            pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=c)
+            pb.resetBaseVelocity(body, lin, ang, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        self.time += self.timestep
+
+    def set_inertia(
+        self, body: int, link: int, mass: float, inertia_diagonal: Sequence[float]
+    ) -> None:
+        """Change a link's mass and principal inertias, without velocity damping."""
+        pb.changeDynamics(
+            body,
+            link,
+            mass=float(mass),
+            localInertiaDiagonal=list(inertia_diagonal),
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=self.client,
+        )
+
     def set_velocity(self, body: int, linear: Sequence[float], angular: Sequence[float]) -> None:
         pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
 
     def velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         lin, ang = pb.getBaseVelocity(body, physicsClientId=self.client)
         return np.asarray(lin), np.asarray(ang)
+
+    def motion(self, body: int) -> tuple[tuple, tuple, tuple]:
+        """Base position, linear and angular velocity as plain tuples (for hot loops)."""
+        pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        lin, ang = pb.getBaseVelocity(body, physicsClientId=self.client)
+        return pos, lin, ang
 
     def contact_bodies(self, body: int) -> set[tuple[int, int]]:
         """(other body, other link) pairs currently touching ``body``."""

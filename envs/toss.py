@@ -31,7 +31,8 @@ class TossSettings:
     :param settle_spin: angular speed under which the box is at rest (rad/s)
     :param settle_steps: consecutive resting steps that end the toss
     :param flight_cap: longest simulated time after release (s)
-    :param contact_every: check contacts every this many steps during flight
+    :param contact_every: read the box (pose, velocity, contacts) every this many steps
+        during flight; rotations are integrated over those intervals
     """
 
     slip_tolerance: float = 0.02
@@ -178,13 +179,18 @@ def execute_toss(
     sim.wake(box)
     start_xy = {b: sim.pose(b)[0][:2] for b in neighbours.values()}
 
-    # Swing: the motors track the time law sample by sample up to the release angles.
+    # Swing: the arm follows the time law sample by sample up to the release angles, then
+    # brakes along the same path while the box flies.
     n_release = max(1, math.ceil(profile.release_time / dt))
-    for k in range(1, n_release + 1):
-        arm.drive(*profile.sample(k * dt))
-        sim.step()
-        if on_step is not None:
-            on_step(k)
+    n_brake = math.ceil((profile.stop_time - profile.release_time) / dt)
+    times = np.concatenate(
+        [
+            np.arange(1, n_release + 1) * dt,
+            np.minimum(profile.release_time + np.arange(1, n_brake + 2) * dt, profile.stop_time),
+        ]
+    )
+    advance = arm.follow(profile, times)
+    advance(0, n_release, None, on_step)
     grasp_pos, grasp_orn = arm.grasp_pose()
     expected, _ = sim.multiply(grasp_pos, grasp_orn, *rel)
     box_pos, _ = sim.pose(box)
@@ -196,39 +202,40 @@ def execute_toss(
     arm.release()
     box = world.hand_over()
 
-    # Flight and landing: the arm brakes along the same path while the box flies.
+    # Flight and landing. Plain floats here: this loop runs some 150 times a toss.
     roll = yaw = 0.0
     touched: set[int] = set()
     finger_contact = False
     resting = 0
     t = 0.0
     n_cap = int(settings.flight_cap / dt)
-    n_brake = math.ceil((profile.stop_time - profile.release_time) / dt)
-    for k in range(1, n_cap + 1):
-        if k <= n_brake + 1:  # once at rest the motors hold their last set-point
-            t_swing = min(profile.release_time + k * dt, profile.stop_time)
-            arm.drive(*profile.sample(t_swing))
-        sim.step()
-        if on_step is not None:
-            on_step(n_release + k)
+    lat_x, lat_y = float(lateral[0]), float(lateral[1])
+    settle_speed2, settle_spin2 = settings.settle_speed**2, settings.settle_spin**2
+    fallen_z = SHELF_HEIGHT - 0.05
+    pos = tuple(box_pos)
+    every = settings.contact_every
+    k = 0
+    while k < n_cap:
+        # The box is read every few steps: as often as the measurements need it.
+        n = min(every, n_cap - k)
+        advance(n_release + k, n, pos, on_step)
+        k += n
         t = k * dt
-        lin, ang = sim.velocity(box)
-        roll += abs(float(ang @ lateral)) * dt
-        yaw += abs(float(ang[2])) * dt
-        if k % settings.contact_every == 0:
-            for body, link in sim.contact_bodies(box):
-                if body == arm.body:
-                    finger_contact = finger_contact or link in (8, 9)
-                else:
-                    touched.add(body)
-        pos, _ = sim.pose(box)
-        if pos[2] < SHELF_HEIGHT - 0.05:
+        pos, lin, ang = sim.motion(box)
+        roll += abs(ang[0] * lat_x + ang[1] * lat_y) * n * dt
+        yaw += abs(ang[2]) * n * dt
+        for body, link in sim.contact_bodies(box):
+            if body in arm.bodies:
+                finger_contact = finger_contact or arm.is_finger(body, link)
+            else:
+                touched.add(body)
+        if pos[2] < fallen_z:
             break  # fell off the shelf: nothing more to learn from this toss
         if (
-            np.linalg.norm(lin) < settings.settle_speed
-            and np.linalg.norm(ang) < settings.settle_spin
+            lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < settle_speed2
+            and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < settle_spin2
         ):
-            resting += 1
+            resting += n
             if resting >= settings.settle_steps and t > profile.stop_time - profile.release_time:
                 break
         else:

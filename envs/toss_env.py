@@ -122,6 +122,9 @@ class TossEnv(gym.Env):
     :param reward_config: reward weights and thresholds
     :param episode_length: tosses per episode (truncation), 30 in the paper
     :param render_mode: ``None`` or ``"rgb_array"``
+    :param arm: ``"hand"`` (default, the fast toss: the gripper alone moved along the arm's
+        kinematics) or ``"full"`` (the articulated arm under joint motors); see
+        :class:`~sb3_toss.envs.scene.World`
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -136,6 +139,7 @@ class TossEnv(gym.Env):
         reward_config: RewardConfig | None = None,
         episode_length: int = 30,
         render_mode: str | None = None,
+        arm: str = "hand",
     ) -> None:
         super().__init__()
         if render_mode not in (None, "rgb_array"):
@@ -148,7 +152,7 @@ class TossEnv(gym.Env):
         self.episode_length = int(episode_length)
         self.render_mode = render_mode
         self.fixed_pattern = parse_cpattern(cpattern) if cpattern is not None else None
-        self.world = World(self.obj)
+        self.world = World(self.obj, arm=arm)
         grid = self.world.grid
         self.target_slot = tuple(target_slot) if target_slot is not None else None
         if self.paper_state and self.target_slot is None:
