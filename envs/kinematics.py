@@ -65,59 +65,14 @@ def forward_kinematics(q: np.ndarray, tool_offset: float = 0.0) -> np.ndarray:
     return t
 
 
-def forward_kinematics_batch(
-    q: np.ndarray, qd: np.ndarray, tool_offset: float = 0.0
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Tool poses and velocities of the UR5e for many configurations at once.
-
-    :param q: joint angles, shape (N, 6)
-    :param qd: joint velocities, shape (N, 6)
-    :param tool_offset: tool point along the flange z axis (m)
-    :return: positions (N, 3), rotations (N, 3, 3), linear and angular velocities (N, 3),
-        all in the base frame
-    """
-    q, qd = np.atleast_2d(q), np.atleast_2d(qd)
-    n = q.shape[0]
-    t = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-    axes, origins = [], []
-    for i in range(6):
-        # Joint i turns about the z axis of frame i - 1 (standard DH).
-        axes.append(t[:, :3, 2].copy())
-        origins.append(t[:, :3, 3].copy())
-        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
-        ca, sa = math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i])
-        link = np.zeros((n, 4, 4))
-        link[:, 0, 0], link[:, 0, 1], link[:, 0, 2], link[:, 0, 3] = (
-            ct,
-            -st * ca,
-            st * sa,
-            DH_A[i] * ct,
-        )
-        link[:, 1, 0], link[:, 1, 1], link[:, 1, 2], link[:, 1, 3] = (
-            st,
-            ct * ca,
-            -ct * sa,
-            DH_A[i] * st,
-        )
-        link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa, ca, DH_D[i]
-        link[:, 3, 3] = 1.0
-        t = t @ link
-    rot = t[:, :3, :3]
-    pos = t[:, :3, 3] + tool_offset * rot[:, :, 2]
-    z, o = np.stack(axes, axis=1), np.stack(origins, axis=1)  # (N, 6, 3)
-    ang = np.einsum("ni,nij->nj", qd, z)
-    lin = np.einsum("ni,nij->nj", qd, np.cross(z, pos[:, None, :] - o))
-    return pos, rot, lin, ang
-
-
 def swing_frames(
     q: np.ndarray, qd: np.ndarray, base_position: tuple = (0.0, 0.0, 0.0), base_yaw: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Flange frames of the UR5e along a swing of joints 2-4, in closed form.
 
     Joints 2, 3 and 4 turn about parallel axes, so with joints 1, 5 and 6 fixed the flange
-    moves as a planar linkage between two constant transforms; this is several times
-    cheaper than :func:`forward_kinematics_batch` and agrees with it to rounding.
+    moves as a planar linkage between two constant transforms: the same frames as
+    :func:`forward_kinematics` row by row, at a fraction of the cost.
 
     :param q: joint angles, shape (N, 6); columns 0, 4, 5 must be the same in every row
     :param qd: joint velocities, shape (N, 6); columns 0, 4, 5 must be zero

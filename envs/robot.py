@@ -65,6 +65,8 @@ PAD_FRICTION = 0.6
 GRIP_STIFFNESS = 15000.0
 
 
+#: a driven body's commands, see :meth:`~sb3_toss.envs.sim.Sim.step_driven`
+Drive = tuple[int, int, list[float]]
 #: ``advance(i, n, box_position=None, on_step=None)``: see :meth:`Robot.follow`
 Advance = Callable[[int, int, Sequence[float] | None, Callable[[int], None] | None], None]
 
@@ -302,14 +304,14 @@ class Hand(Robot):
         for finger in self.fingers:
             sim.set_collision(self.palm, -1, finger, -1, False)
         sim.set_collision(self.fingers[0], -1, self.fingers[1], -1, False)
-        dt = sim.timestep
-        self._gravity = float(-sim.gravity * dt)
+        self._gravity = float(-sim.gravity * sim.timestep)
         self._moving: set[int] = {self.palm, *self.fingers}
         self._finger_half = GRIPPER_STROKE / 2
+        self._q_rest = np.zeros(6)
         self._plan: dict[str, np.ndarray] = {}
-        self._states: list[list] = []
-        self._grasp_points: list[list[float]] = []
+        self._drives: list[Drive] = []
         self._next = 0
+        self._active = False
         self._freeze(self._moving)
 
     def is_finger(self, body: int, link: int) -> bool:
@@ -335,14 +337,14 @@ class Hand(Robot):
         self._freeze(self._moving)
         for b in (self.palm, *self.fingers):
             self.sim.set_pose(b, HAND_PARK)
-        self._states = []
+        self._active = False
 
     # -- kinematics -----------------------------------------------------------------------
-    def _kinematics(self, q: np.ndarray, qd: np.ndarray) -> None:
+    def _kinematics(self, q: np.ndarray, qd: np.ndarray) -> dict[str, np.ndarray]:
         """World frames of the flange for the arm ending step i at ``q[i + 1]`` moving at
         ``qd[i + 1]``; row 0 is where it starts step 0."""
         pos, rot, lin, ang, quat = swing_frames(q, qd, tuple(self.base), self.yaw)
-        self._plan = {
+        return {
             "pos": pos[1:],
             "lin": lin[1:],
             "ang": ang[1:],
@@ -352,13 +354,18 @@ class Hand(Robot):
             "quat": quat[:-1],
         }
 
-    def _part_states(
-        self, k: dict[str, np.ndarray], y: np.ndarray, z: float, rate: np.ndarray | None
-    ) -> list:
-        """Per-step commands (position, quaternion, linear and angular velocity) for a part
-        centred ``y`` (N,) and ``z`` along the flange's y and z axes, ``y`` changing at
-        ``rate`` (N,)."""
-        lever = y[:, None] * k["y"] + z * k["z"]
+    def _drive(
+        self,
+        body: int,
+        first: int,
+        k: dict[str, np.ndarray],
+        y: np.ndarray | float,
+        z: float,
+        rate: np.ndarray | None = None,
+    ) -> Drive:
+        """Commands for ``body`` from step ``first`` on: a part centred ``y`` and ``z``
+        along the flange's y and z axes, ``y`` changing at ``rate``."""
+        lever = np.asarray(y).reshape(-1, 1) * k["y"] + z * k["z"]
         w = k["ang"]
         lin = k["lin"] + np.stack(
             [
@@ -374,7 +381,7 @@ class Hand(Robot):
         # back; gravity is pre-paid in the velocity, as the arm's motors hold the hand up.
         start = k["pos"] + lever - lin * self.sim.timestep
         lin[:, 2] += self._gravity
-        return list(zip(start.tolist(), k["quat"].tolist(), lin.tolist(), w.tolist(), strict=True))
+        return body, first, np.hstack([start, k["quat"], lin, w]).ravel().tolist()
 
     # -- motion -----------------------------------------------------------------------------
     def reset(self, q: np.ndarray, finger_half: float = GRIPPER_STROKE / 2) -> None:
@@ -385,9 +392,8 @@ class Hand(Robot):
         self._thaw({self.palm})
         self._finger_half = finger_half
         self._q_rest = q
-        self._kinematics(np.vstack([q, q]), np.zeros((2, 6)))
-        (state,) = self._part_states(self._plan, np.zeros(1), PALM_CENTER_Z, None)
-        self.sim.set_base_state(self.palm, *state)
+        rest = self._kinematics(np.vstack([q, q]), np.zeros((2, 6)))
+        self.sim.set_drive_state(self._drive(self.palm, 0, rest, 0.0, PALM_CENTER_Z), 0)
 
     def follow(self, profile: SwingProfile, times: np.ndarray) -> Advance:
         """Plan the housing (and, after :meth:`release`, the fingers); see
@@ -401,12 +407,9 @@ class Hand(Robot):
         # ahead of its position (measured on the full arm); the hand moves the same way.
         q[1:] += TRACKING_LEAD_STEPS * self.sim.timestep * qd[1:]
         q[0] = self._q_rest
-        self._kinematics(q, qd)
-        k = self._plan
+        k = self._plan = self._kinematics(q, qd)
         n_plan = len(t) - 1
-        self._commands = [
-            [(self.palm, *c)] for c in self._part_states(k, np.zeros(n_plan), PALM_CENTER_Z, None)
-        ]
+        self._drives = [self._drive(self.palm, 0, k, 0.0, PALM_CENTER_Z)]
         grasp = (k["pos"] + GRASP_DEPTH * k["z"]).tolist()
         self._active = True
         sim = self.sim
@@ -416,47 +419,37 @@ class Hand(Robot):
                 if math.dist(box_position, grasp[i]) > CLEAR_DISTANCE:
                     self._leave()
             for j in range(i, i + n):
-                if not self._active:
-                    sim.step()
-                elif j < n_plan:
-                    self._next = j + 1
-                    sim.step_driven(self._commands[j])
-                else:
+                if self._active and j >= n_plan:
                     self._freeze(self._moving)  # at rest where the arm stopped
                     self._active = False
+                if self._active:
+                    self._next = j + 1
+                    sim.step_driven(self._drives, j)
+                else:
                     sim.step()
                 if on_step is not None:
                     on_step(j + 1)
 
         return advance
 
-    def _leave(self) -> None:
-        """Take the hand out of the scene for the rest of the toss."""
-        self._freeze(self._moving)
-        for b in (self.palm, *self.fingers):
-            self.sim.set_pose(b, HAND_PARK)
-        self._active = False
-
     def release(self) -> None:
         """Let go; the fingers join, opening as the full arm's finger motors open them:
         each step closes :data:`FINGER_GAIN` of the gap to the full stroke."""
         super().release()
-        r = self._next
-        n = len(self._plan["pos"])
+        r, k = self._next, self._plan
+        n = len(k["pos"])
         if r >= n or not self._active:
             return
-        j = np.arange(1, n - r + 1)
         target, x0 = GRIPPER_STROKE / 2, self._finger_half
-        half = target + (x0 - target) * (1.0 - FINGER_GAIN) ** j
-        rate = np.diff(np.concatenate([[x0], half])) / self.sim.timestep
-        # Both fingers in one pass: rows of the right finger follow those of the left.
-        tail = {key: np.concatenate([v[r:], v[r:]]) for key, v in self._plan.items()}
-        y = np.concatenate([half + FINGER_HALF[1], -(half + FINGER_HALF[1])])
-        states = self._part_states(tail, y, FINGER_CENTER_Z, np.concatenate([rate, -rate]))
+        half = target + (x0 - target) * (1.0 - FINGER_GAIN) ** np.arange(1, n - r + 1)
+        rate = np.diff(half, prepend=x0) / self.sim.timestep
+        tail = {key: v[r:] for key, v in k.items()}
+        y = half + FINGER_HALF[1]
         left, right = self.fingers
-        m = n - r
-        for i in range(m):
-            self._commands[r + i] += [(left, *states[i]), (right, *states[m + i])]
+        self._drives += [
+            self._drive(left, r, tail, y, FINGER_CENTER_Z, rate),
+            self._drive(right, r, tail, -y, FINGER_CENTER_Z, -rate),
+        ]
         self._thaw(set(self.fingers))
 
     def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:

@@ -86,17 +86,15 @@ class Sim:
         self.time += n * self.timestep
 
     # -- bodies ------------------------------------------------------------------
-    def load_asset(
-        self, name: str, position: Sequence[float], yaw: float = 0.0, fixed_base: bool = True
-    ) -> int:
-        """Load a URDF shipped in ``sb3_toss/envs/assets``, by default with a fixed base."""
+    def load_asset(self, name: str, position: Sequence[float], yaw: float = 0.0) -> int:
+        """Load a URDF shipped in ``sb3_toss/envs/assets`` with a fixed base."""
         path = resources.files("sb3_toss.envs") / "assets" / name
         with resources.as_file(path) as urdf:
             return pb.loadURDF(
                 str(urdf),
                 basePosition=position,
                 baseOrientation=pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
-                useFixedBase=fixed_base,
+                useFixedBase=True,
                 flags=pb.URDF_USE_INERTIA_FROM_FILE,
                 physicsClientId=self.client,
             )
@@ -115,8 +113,9 @@ class Sim:
     ) -> int:
         """Create a box; ``mass=0`` makes it static.
 
-        Dynamic boxes use maximal coordinates by default, the only bodies on which
-        PyBullet's continuous collision detection acts. ``maximal=False`` is for a box that
+        Boxes use maximal coordinates by default: dynamic ones because PyBullet's continuous
+        collision detection acts on no others, static ones because a static multibody costs
+        the solver about five times as much per step. ``maximal=False`` is for a box that
         a constraint ties to the arm: a fixed constraint between a multibody link and a
         maximal-coordinates body drifts by centimetres in PyBullet 3.2.7.
         """
@@ -131,7 +130,7 @@ class Sim:
             baseCollisionShapeIndex=col,
             baseVisualShapeIndex=vis,
             basePosition=position,
-            useMaximalCoordinates=maximal and mass > 0,
+            useMaximalCoordinates=maximal,
             physicsClientId=self.client,
         )
         pb.changeDynamics(
@@ -178,6 +177,7 @@ class Sim:
             baseCollisionShapeIndex=col,
             baseVisualShapeIndex=vis,
             basePosition=position,
+            useMaximalCoordinates=True,
             physicsClientId=self.client,
         )
 
@@ -213,24 +213,33 @@ class Sim:
         pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
         pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
-    def set_base_state(
-        self,
-        body: int,
-        position: Sequence[float],
-        orientation: Sequence[float],
-        linear: Sequence[float],
-        angular: Sequence[float],
-    ) -> None:
-        """Set a body's base pose and velocity at once (a kinematically driven body)."""
-        pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
-        pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
-
-    def step_driven(self, commands: Sequence[tuple]) -> None:
-        """Set (body, position, orientation, linear, angular) of driven bodies, then step."""
+    def set_drive_state(self, drive: tuple[int, int, list[float]], step: int) -> None:
+        """Set a driven body's base pose and velocity for ``step`` (see :meth:`step_driven`)."""
+        body, first, rows = drive
+        i = 13 * (step - first)
         c = self.client
-        for body, pos, orn, lin, ang in commands:
-            pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=c)
-            pb.resetBaseVelocity(body, lin, ang, physicsClientId=c)
+        pb.resetBasePositionAndOrientation(
+            body, rows[i : i + 3], rows[i + 3 : i + 7], physicsClientId=c
+        )
+        pb.resetBaseVelocity(body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c)
+
+    def step_driven(self, drives: Sequence[tuple[int, int, list[float]]], step: int) -> None:
+        """Set the base pose and velocity of kinematically driven bodies, then step once.
+
+        A drive is (body, first step, rows): from its first step on, row ``step - first``
+        of ``rows`` (13 floats a row: position, quaternion, linear and angular velocity,
+        flattened) is set before stepping.
+        """
+        c = self.client
+        for body, first, rows in drives:
+            if step >= first:
+                i = 13 * (step - first)
+                pb.resetBasePositionAndOrientation(
+                    body, rows[i : i + 3], rows[i + 3 : i + 7], physicsClientId=c
+                )
+                pb.resetBaseVelocity(
+                    body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c
+                )
         pb.stepSimulation(physicsClientId=c)
         self.time += self.timestep
 

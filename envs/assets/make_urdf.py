@@ -1,5 +1,4 @@
-"""Write ``ur5e_2f140.urdf`` (the arm) and ``hand_2f140.urdf`` (its gripper alone) from the UR5e
-DH table (run once; the URDFs are committed).
+"""Write ``ur5e_2f140.urdf`` from the UR5e DH table (run once; the URDF is committed).
 
 Run ``python envs/assets/make_urdf.py`` from the repository root to regenerate it.
 """
@@ -71,52 +70,6 @@ def _box(xyz, size, material="pad_black", visual=True) -> str:
     return vis + f"    <collision>{org}{geo}</collision>\n"
 
 
-def _gripper() -> str:
-    """The 2F-140-like gripper from its housing down: housing, two fingers, grasp point."""
-    out = [
-        '  <link name="gripper_base">\n'
-        + _inertial(0.7, (0, 0, 0.06), (0, 0, 0), 0.0012, 0.0012, 0.0008)
-        + _box((0, 0, BODY_LEN / 2), (0.07, 0.16, BODY_LEN), material="pad_black")
-        + "  </link>\n"
-    ]
-    for side, sign in (("left", 1.0), ("right", -1.0)):
-        out.append(
-            f'  <joint name="finger_{side}_joint" type="prismatic">\n'
-            '    <parent link="gripper_base"/>'
-            f'<child link="finger_{side}"/>\n'
-            f'    <origin xyz="0 0 {BODY_LEN}" rpy="0 0 0"/><axis xyz="0 {sign:g} 0"/>\n'
-            f'    <limit lower="0" upper="{STROKE_HALF}" effort="{GRIP_FORCE_MAX}" '
-            f'velocity="{FINGER_SPEED}"/>\n'
-            "  </joint>\n"
-            f'  <link name="finger_{side}">\n'
-            + _inertial(0.15, (0, sign * 0.008, FINGER_LEN / 2), (0, 0, 0), 1.3e-4, 1.3e-4, 2e-5)
-            + _box((0, sign * 0.008, FINGER_LEN / 2), (0.027, 0.016, FINGER_LEN))
-            + "  </link>\n"
-        )
-    out.append(
-        '  <joint name="grasp_joint" type="fixed"><parent link="gripper_base"/>'
-        f'<child link="grasp_center"/><origin xyz="0 0 {GRASP_Z}" rpy="0 0 0"/></joint>\n'
-        '  <link name="grasp_center">\n'
-        + _inertial(0.001, (0, 0, 0), (0, 0, 0), 1e-6, 1e-6, 1e-6)
-        + "  </link>\n"
-    )
-    return "".join(out)
-
-
-def build_hand() -> str:
-    """The gripper alone, its housing the root link: the fast toss moves it along the
-    arm's forward kinematics instead of simulating the arm."""
-    return (
-        '<?xml version="1.0"?>\n'
-        "<!-- The gripper of ur5e_2f140.urdf alone (housing, fingers, grasp point), written\n"
-        "     by make_urdf.py; same links, masses and shapes. -->\n"
-        '<robot name="hand_2f140">\n'
-        '  <material name="pad_black"><color rgba="0.1 0.1 0.1 1"/></material>\n'
-        + _gripper()
-        + "</robot>\n"
-    )
-
-
 def build() -> str:
     out = [
         '<?xml version="1.0"?>\n',
@@ -172,14 +125,37 @@ def build() -> str:
     out.append(
         '  <joint name="gripper_joint" type="fixed"><parent link="tool0"/>'
         '<child link="gripper_base"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>\n'
+        '  <link name="gripper_base">\n'
+        + _inertial(0.7, (0, 0, 0.06), (0, 0, 0), 0.0012, 0.0012, 0.0008)
+        + _box((0, 0, BODY_LEN / 2), (0.07, 0.16, BODY_LEN), material="pad_black")
+        + "  </link>\n"
     )
-    out.append(_gripper())
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        out.append(
+            f'  <joint name="finger_{side}_joint" type="prismatic">\n'
+            '    <parent link="gripper_base"/>'
+            f'<child link="finger_{side}"/>\n'
+            f'    <origin xyz="0 0 {BODY_LEN}" rpy="0 0 0"/><axis xyz="0 {sign:g} 0"/>\n'
+            f'    <limit lower="0" upper="{STROKE_HALF}" effort="{GRIP_FORCE_MAX}" '
+            f'velocity="{FINGER_SPEED}"/>\n'
+            "  </joint>\n"
+            f'  <link name="finger_{side}">\n'
+            + _inertial(0.15, (0, sign * 0.008, FINGER_LEN / 2), (0, 0, 0), 1.3e-4, 1.3e-4, 2e-5)
+            + _box((0, sign * 0.008, FINGER_LEN / 2), (0.027, 0.016, FINGER_LEN))
+            + "  </link>\n"
+        )
+    out.append(
+        '  <joint name="grasp_joint" type="fixed"><parent link="gripper_base"/>'
+        f'<child link="grasp_center"/><origin xyz="0 0 {GRASP_Z}" rpy="0 0 0"/></joint>\n'
+        '  <link name="grasp_center">\n'
+        + _inertial(0.001, (0, 0, 0), (0, 0, 0), 1e-6, 1e-6, 1e-6)
+        + "  </link>\n"
+    )
     out.append("</robot>\n")
     return "".join(out)
 
 
 if __name__ == "__main__":
-    for name, text in (("ur5e_2f140.urdf", build()), ("hand_2f140.urdf", build_hand())):
-        path = Path(__file__).with_name(name)
-        path.write_text(text)
-        print(f"wrote {path.name}")
+    path = Path(__file__).with_name("ur5e_2f140.urdf")
+    path.write_text(build())
+    print(f"wrote {path.name}")
