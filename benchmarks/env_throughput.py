@@ -1,5 +1,9 @@
 """
-Tosses per second of ``sb3_toss/Toss-v0`` with random actions, beside the bare-physics floor.
+Tosses per second of ``sb3_toss/Toss-v0`` with random actions: the fast toss (``arm="hand"``,
+the default) beside the full-arm toss (``arm="full"``) and the bare-physics floor.
+
+Both settings toss the same random actions from the same seed. The goals: at least 200 tosses
+per CPU second for the fast toss, and at least three times the full-arm rate of the same run.
 
 The env run counts the physics steps a toss takes (swing to the release angles plus flight
 and settling: ``ceil(info["swing_time"] / dt) + info["flight_time"] / dt``). The floor is the
@@ -9,7 +13,7 @@ speed, tumbling, and stepped exactly as many steps as an average toss. ``Sim`` o
 velocity setter, so the box is given its speed by a drop instead of a throw; the cost of a
 step depends on the contacts, not on the direction of flight. The ratio says how much of a
 toss is physics and how much is everything around it (motor commands, contact queries, the
-reset, the reward). The goal is at least 50 tosses/s.
+reset, the reward).
 
 Runs in one process on one core (``--pin`` pins it). Rates are per CPU second of this process
 (``time.process_time``), so other load on a shared machine does not distort them; the
@@ -34,7 +38,8 @@ from sb3_toss.envs.scene import SHELF_HEIGHT
 from sb3_toss.envs.sim import Sim
 from sb3_toss.objects import get_object
 
-GOAL_TOSSES_PER_S = 50.0
+GOAL_TOSSES_PER_S = 200.0
+GOAL_SPEEDUP = 3.0
 
 
 def pin_to_one_core() -> str:
@@ -45,9 +50,11 @@ def pin_to_one_core() -> str:
     return "not pinned (no sched_setaffinity)"
 
 
-def env_run(object_name: str, tosses: int, warmup: int, seed: int) -> dict[str, float]:
+def env_run(
+    object_name: str, tosses: int, warmup: int, seed: int, arm: str = "hand"
+) -> dict[str, float]:
     """Time ``tosses`` random tosses after ``warmup`` untimed ones."""
-    env = gym.make("sb3_toss/Toss-v0", object_name=object_name)
+    env = gym.make("sb3_toss/Toss-v0", object_name=object_name, arm=arm)
     try:
         dt = env.unwrapped.world.sim.timestep
         env.reset(seed=seed)
@@ -133,7 +140,8 @@ def main() -> None:
     get_object(args.object)  # a bad name fails here, before anything runs
 
     pinned = pin_to_one_core() if args.pin else "one process, one thread"
-    env = env_run(args.object, args.tosses, args.warmup, args.seed)
+    env = env_run(args.object, args.tosses, args.warmup, args.seed, arm="hand")
+    full = env_run(args.object, args.tosses, args.warmup, args.seed, arm="full")
     floor = floor_run(
         args.object, args.tosses, env["steps_per_toss"], env["release_speed"], args.seed
     )
@@ -147,20 +155,27 @@ def main() -> None:
     )
     print()
     print(
-        f"{'run':<18} {'tosses/s':>9} {'steps/s':>9} {'us/step':>8} {'CPU s':>7} "
+        f"{'run':<22} {'tosses/s':>9} {'steps/s':>9} {'us/step':>8} {'CPU s':>7} "
         f"{'wall s':>7} {'wall tosses/s':>13}"
     )
-    for name, r in (("Toss-v0 (random)", env), ("bare box (floor)", floor)):
+    rows = (("Toss-v0 arm=hand", env), ("Toss-v0 arm=full", full), ("bare box (floor)", floor))
+    for name, r in rows:
         print(
-            f"{name:<18} {r['tosses_per_s']:9.1f} {r['steps_per_s']:9.0f} "
+            f"{name:<22} {r['tosses_per_s']:9.1f} {r['steps_per_s']:9.0f} "
             f"{1e6 / r['steps_per_s']:8.1f} {r['seconds']:7.2f} {r['wall']:7.2f} "
             f"{args.tosses / r['wall']:13.1f}"
         )
     print()
     ratio = env["tosses_per_s"] / floor["tosses_per_s"]
+    speedup = env["tosses_per_s"] / full["tosses_per_s"]
+    print(
+        f"ratio hand / floor: {ratio:.3f} (the fast toss runs at {ratio:.1%} of the bare-physics rate)"
+    )
+    print(f"speed-up hand / full: {speedup:.2f}x")
     verdict = "meets" if env["tosses_per_s"] >= GOAL_TOSSES_PER_S else "misses"
-    print(f"ratio env / floor: {ratio:.3f} (the env runs at {ratio:.1%} of the bare-physics rate)")
     print(f"goal >= {GOAL_TOSSES_PER_S:.0f} tosses/s (CPU): {verdict} ({env['tosses_per_s']:.1f})")
+    verdict = "meets" if speedup >= GOAL_SPEEDUP else "misses"
+    print(f"goal >= {GOAL_SPEEDUP:.0f}x the full arm: {verdict} ({speedup:.2f}x)")
 
 
 if __name__ == "__main__":

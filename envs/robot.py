@@ -46,9 +46,12 @@ HAND_PARK = (3.0, -3.0, 0.5)
 PALM_INERTIA = tuple(
     HAND_MASS / 3 * (b * b + c * c) for b, c in ((0.08, 0.065), (0.035, 0.065), (0.035, 0.08))
 )
-# A released box this far from the grasp point can no longer meet the gripper: measured on
-# the full arm, a box never comes back to it (see Hand).
-CLEAR_DISTANCE = 0.3
+# The hand's extent in the flange frame (housing, and fingers at full stroke) and the gap
+# beyond it at which a released box can no longer meet it: more than the box and the
+# hand move apart in the two steps between looks. Measured on the full arm, a box that has
+# left the gripper does not come back to it (see Hand).
+HAND_EXTENT = (0.035, GRIPPER_STROKE / 2 + 0.016, GRIPPER_BODY + FINGER_LENGTH)
+CLEAR_GAP = 0.03
 # Measured on the full arm: the motors end each step one step ahead of the set-point's
 # position; the finger motors close a fifth of the gap to their target per step and are
 # still within 0.01 mm after 40 steps.
@@ -278,18 +281,26 @@ class Hand(Robot):
     gripper touch nothing but their pedestal, the fingers touch nothing while the box is
     held, and a box touches only the housing, the fingers and the arm's base (kept here
     as a static cylinder). So the fingers join at release, opening as the full arm's
-    finger motors open them, and once the box is :data:`CLEAR_DISTANCE` away the hand
-    leaves the scene. The parts are heavy (:data:`HAND_MASS`), so the box moves them no
+    finger motors open them, and once the box (a sphere around its corners) is
+    :data:`CLEAR_GAP` beyond the hand's extent, the hand leaves the scene. The parts are heavy (:data:`HAND_MASS`), so the box moves them no
     more than it moves the motor-driven arm, and static whenever they are not moving. The
     grasp constraint, the shapes and the frictions are those of the full arm.
 
     :param sim: the physics client wrapper
     :param base_position: world position of the (absent) arm base
+    :param box_radius: half the diagonal of the boxes it tosses (m)
     :param yaw: base yaw, as for :class:`Arm`
     """
 
-    def __init__(self, sim: Sim, base_position: tuple[float, float, float], yaw: float = math.pi):
+    def __init__(
+        self,
+        sim: Sim,
+        base_position: tuple[float, float, float],
+        box_radius: float,
+        yaw: float = math.pi,
+    ):
         super().__init__(sim, base_position, yaw)
+        self.box_radius = float(box_radius)
         # The housing is a multibody (a base without joints): the grasp constraint from it
         # to the multibody box is then as stable as the full arm's.
         part = {"mass": HAND_MASS, "rgba": HAND_COLOR, "restitution": 0.0, "spinning": 0.0}
@@ -397,8 +408,8 @@ class Hand(Robot):
 
     def follow(self, profile: SwingProfile, times: np.ndarray) -> Advance:
         """Plan the housing (and, after :meth:`release`, the fingers); see
-        :meth:`Robot.follow`. Once the released box is :data:`CLEAR_DISTANCE` from the
-        grasp point, the hand leaves; once the plan is over, it stays where it stopped."""
+        :meth:`Robot.follow`. Once the released box is clear of the hand (see the class
+        notes), the hand leaves; once the plan is over, it stays where it stopped."""
         # After the arm stops, the fingers may still be opening: hold the pose that long.
         t = np.concatenate([[0.0], times, np.full(FINGER_SETTLE_STEPS, times[-1])])
         q, qd = profile.sample_many(t)
@@ -410,14 +421,29 @@ class Hand(Robot):
         k = self._plan = self._kinematics(q, qd)
         n_plan = len(t) - 1
         self._drives = [self._drive(self.palm, 0, k, 0.0, PALM_CENTER_Z)]
-        grasp = (k["pos"] + GRASP_DEPTH * k["z"]).tolist()
+        x_axis = np.cross(k["y"], k["z"])
+        frames = np.hstack([k["pos"], x_axis, k["y"], k["z"]]).tolist()
+        hx, hy, hz = HAND_EXTENT
+        clear = self.box_radius + CLEAR_GAP
         self._active = True
         sim = self.sim
 
         def advance(i: int, n: int, box_position=None, on_step=None) -> None:
             if self._active and box_position is not None and i < n_plan:
-                if math.dist(box_position, grasp[i]) > CLEAR_DISTANCE:
+                # The box's centre in the flange frame, against the hand's extent there.
+                px, py, pz, xx, xy, xz, yx, yy, yz, zx, zy, zz = frames[i]
+                dx, dy, dz = box_position[0] - px, box_position[1] - py, box_position[2] - pz
+                lz = dx * zx + dy * zy + dz * zz
+                gap_x = abs(dx * xx + dy * xy + dz * xz) - hx
+                gap_y = abs(dx * yx + dy * yy + dz * yz) - hy
+                gap_z = max(lz - hz, -lz)
+                gap = math.hypot(max(gap_x, 0.0), max(gap_y, 0.0), max(gap_z, 0.0))
+                if gap > clear:
                     self._leave()
+            if on_step is None and self._active and i + n <= n_plan:
+                sim.step_driven(self._drives, i, n)  # the common case, in one call
+                self._next = i + n
+                return
             for j in range(i, i + n):
                 if self._active and j >= n_plan:
                     self._freeze(self._moving)  # at rest where the arm stopped

@@ -93,9 +93,17 @@ class World:
     :param obj: the object (box size) the container is sized for
     :param sim: an existing physics client, or None to create one
     :param arm: ``"full"`` (the articulated arm, needed for placements) or ``"hand"``
+    :param max_boxes: the most boxes in slots at once (default: every slot); a world that
+        only ever holds a target's neighbours needs four, and every body costs step time
     """
 
-    def __init__(self, obj: BoxObject, sim: Sim | None = None, arm: str = "full") -> None:
+    def __init__(
+        self,
+        obj: BoxObject,
+        sim: Sim | None = None,
+        arm: str = "full",
+        max_boxes: int | None = None,
+    ) -> None:
         if arm not in ARM_MODELS:
             raise ValueError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
         self.sim = sim or Sim()
@@ -107,8 +115,12 @@ class World:
         s.create_box(
             (0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR
         )
-        robot = Arm if arm == "full" else Hand
-        self.arm: Robot = robot(s, (0.0, 0.0, PEDESTAL_HEIGHT))
+        base = (0.0, 0.0, PEDESTAL_HEIGHT)
+        self.arm: Robot = (
+            Arm(s, base)
+            if arm == "full"
+            else Hand(s, base, box_radius=float(np.linalg.norm(obj.half_extents)))
+        )
         h = SHELF_HEIGHT
         s.create_box(
             (0.16, 0.16, h / 2), (PICK_STATION[0], PICK_STATION[1], h / 2), rgba=SHELF_COLOR
@@ -142,6 +154,10 @@ class World:
         self.wall_ids = frozenset(self.walls.values())
         half = obj.half_extents
         n_slots = self.grid.rows * self.grid.cols
+        if max_boxes is not None:
+            if not 0 <= max_boxes <= n_slots:
+                raise ValueError(f"max_boxes={max_boxes} must be 0 to {n_slots}")
+            n_slots = max_boxes
         self.pool = [
             s.create_box(half, self.park_position(i), mass=obj.mass, rgba=BOX_COLOR, ccd=True)
             for i in range(n_slots)
@@ -196,6 +212,10 @@ class World:
         )
         self.occupancy = occ.copy()
         placed: dict[tuple[int, int], int] = {}
+        if int(occ.sum()) > len(self.slot_boxes):
+            raise ValueError(
+                f"{int(occ.sum())} occupied slots: this world has {len(self.slot_boxes)} boxes"
+            )
         for i, (r, c) in enumerate(zip(*np.nonzero(occ), strict=True)):
             placed[(int(r), int(c))] = self.slot_boxes[i]
         self.set_dynamic(set(placed.values()) | {self.held_box})

@@ -223,25 +223,27 @@ class Sim:
         )
         pb.resetBaseVelocity(body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c)
 
-    def step_driven(self, drives: Sequence[tuple[int, int, list[float]]], step: int) -> None:
-        """Set the base pose and velocity of kinematically driven bodies, then step once.
+    def step_driven(
+        self, drives: Sequence[tuple[int, int, list[float]]], step: int, n: int = 1
+    ) -> None:
+        """Steps ``step`` to ``step + n - 1``, kinematically driven bodies set before each.
 
         A drive is (body, first step, rows): from its first step on, row ``step - first``
         of ``rows`` (13 floats a row: position, quaternion, linear and angular velocity,
-        flattened) is set before stepping.
+        flattened) is set as the body's base pose and velocity before the step.
         """
         c = self.client
-        for body, first, rows in drives:
-            if step >= first:
-                i = 13 * (step - first)
-                pb.resetBasePositionAndOrientation(
-                    body, rows[i : i + 3], rows[i + 3 : i + 7], physicsClientId=c
-                )
-                pb.resetBaseVelocity(
-                    body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c
-                )
-        pb.stepSimulation(physicsClientId=c)
-        self.time += self.timestep
+        reset_pose, reset_velocity = pb.resetBasePositionAndOrientation, pb.resetBaseVelocity
+        for k in range(step, step + n):
+            for body, first, rows in drives:
+                if k >= first:
+                    i = 13 * (k - first)
+                    reset_pose(body, rows[i : i + 3], rows[i + 3 : i + 7], physicsClientId=c)
+                    reset_velocity(
+                        body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c
+                    )
+            pb.stepSimulation(physicsClientId=c)
+        self.time += n * self.timestep
 
     def set_inertia(
         self, body: int, link: int, mass: float, inertia_diagonal: Sequence[float]

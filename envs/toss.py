@@ -268,6 +268,9 @@ def execute_toss(
         "PT",
         {
             "release_speed": float(np.linalg.norm(release_vel)),
+            # The box's centre and velocity as the gripper opens (world frame).
+            **{f"release_{a}": float(v) for a, v in zip("xyz", box_pos, strict=True)},
+            **{f"release_v{a}": float(v) for a, v in zip("xyz", release_vel, strict=True)},
             "flight_time": t,
             "swing_time": profile.release_time,
         },

@@ -152,7 +152,8 @@ class TossEnv(gym.Env):
         self.episode_length = int(episode_length)
         self.render_mode = render_mode
         self.fixed_pattern = parse_cpattern(cpattern) if cpattern is not None else None
-        self.world = World(self.obj, arm=arm)
+        # Only the target's four neighbours are ever in the container.
+        self.world = World(self.obj, arm=arm, max_boxes=4)
         grid = self.world.grid
         self.target_slot = tuple(target_slot) if target_slot is not None else None
         if self.paper_state and self.target_slot is None:

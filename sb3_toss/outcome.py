@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 
@@ -58,8 +58,8 @@ class TossOutcome:
 
     def as_info(self) -> dict[str, Any]:
         """Flat dict for ``info`` and CSV rows (``extra`` keys are merged in)."""
-        info = asdict(self)
-        extra = info.pop("extra")
-        info.update(extra)
+        # Shallow: every field is a scalar but ``extra``, a flat dict of scalars.
+        info = dict(self.__dict__)
+        info.update(info.pop("extra"))
         info["distance"] = self.distance
         return info
