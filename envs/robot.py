@@ -39,9 +39,11 @@ FINGER_HALF = (0.0135, 0.008, FINGER_LENGTH / 2)
 FINGER_CENTER_Z = GRIPPER_BODY + FINGER_LENGTH / 2
 BASE_RADIUS, BASE_HEIGHT = 0.075, 0.09
 HAND_COLOR = (0.1, 0.1, 0.1, 1.0)
-# Heavy enough that the box's pull (at most 250 N) changes a part's velocity by under
-# 1 mm/s in a step, as the arm's motors would not let it.
-HAND_MASS = 1000.0
+# The mass of each driven part. Reset to the kinematic pose every step, a part is moved by
+# the box only within a step, as much as this mass lets it: the give of a motor-driven
+# arm. Release velocities agree best with the full arm's at 2 kg (mean error 1.1% against
+# 1.7% at 1000 kg, 400 tosses on each of two seeds; see the README).
+HAND_MASS = 2.0
 HAND_PARK = (3.0, -3.0, 0.5)
 PALM_INERTIA = tuple(
     HAND_MASS / 3 * (b * b + c * c) for b, c in ((0.08, 0.065), (0.035, 0.065), (0.035, 0.08))
@@ -277,14 +279,15 @@ class Hand(Robot):
     toss, and the arm's joints follow their time laws closely, so the housing and the two
     fingers are bodies given, step by step, the poses and velocities that the arm's
     kinematics give them, and the arm's links stay out of the solver. What the full arm
-    shows (1,000 random tosses, see the README) decides what is kept: its links beyond the
-    gripper touch nothing but their pedestal, the fingers touch nothing while the box is
+    shows (1,000 random tosses, see the README) decides what is kept: its links other than the
+    gripper's touch nothing but their pedestal, the fingers touch nothing while the box is
     held, and a box touches only the housing, the fingers and the arm's base (kept here
     as a static cylinder). So the fingers join at release, opening as the full arm's
     finger motors open them, and once the box (a sphere around its corners) is
-    :data:`CLEAR_GAP` beyond the hand's extent, the hand leaves the scene. The parts are heavy (:data:`HAND_MASS`), so the box moves them no
-    more than it moves the motor-driven arm, and static whenever they are not moving. The
-    grasp constraint, the shapes and the frictions are those of the full arm.
+    :data:`CLEAR_GAP` beyond the hand's extent, the hand leaves the scene. The parts' mass
+    (:data:`HAND_MASS`) gives the box the arm's give within a step; they are static
+    whenever they are not moving. The grasp constraint, the shapes and the frictions are
+    those of the full arm.
 
     :param sim: the physics client wrapper
     :param base_position: world position of the (absent) arm base
