@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,10 +112,12 @@ class World:
         self.arm_model = arm
         self.grid = Grid(obj)
         s = self.sim
-        self.floor = s.create_box((3.0, 3.0, 0.01), (0.0, 0.0, -0.01), friction=0.6)
-        s.create_box(
-            (0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR
-        )
+        # Static scenery: beside the full arm, static multibodies (in maximal coordinates,
+        # boxes struck by the flying box sank 10-18 mm into the shelf while the arm was in
+        # the solver); without the arm, maximal coordinates, a fifth of the step cost.
+        static = functools.partial(s.create_box, maximal=arm == "hand")
+        self.floor = static((3.0, 3.0, 0.01), (0.0, 0.0, -0.01), friction=0.6)
+        static((0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR)
         base = (0.0, 0.0, PEDESTAL_HEIGHT)
         self.arm: Robot = (
             Arm(s, base)
@@ -122,13 +125,11 @@ class World:
             else Hand(s, base, box_radius=float(np.linalg.norm(obj.half_extents)))
         )
         h = SHELF_HEIGHT
-        s.create_box(
-            (0.16, 0.16, h / 2), (PICK_STATION[0], PICK_STATION[1], h / 2), rgba=SHELF_COLOR
-        )
+        static((0.16, 0.16, h / 2), (PICK_STATION[0], PICK_STATION[1], h / 2), rgba=SHELF_COLOR)
         (x0, y0), (sx, sy) = self.grid.inner_min, self.grid.inner_size
         t = WALL_THICKNESS
         margin = 0.10
-        self.shelf = s.create_box(
+        self.shelf = static(
             (sx / 2 + t + margin, sy / 2 + t + margin, h / 2),
             (x0 + sx / 2, y0 + sy / 2, h / 2),
             rgba=SHELF_COLOR,
@@ -138,16 +139,14 @@ class World:
         cx, cy = x0 + sx / 2, y0 + sy / 2
         # Walls named by the grid side they bound: -row, +row, -col, +col.
         self.walls = {
-            "-row": s.create_box(
+            "-row": static(
                 (t / 2, sy / 2 + t, WALL_HEIGHT / 2), (x0 - t / 2, cy, wz), rgba=WALL_COLOR
             ),
-            "+row": s.create_box(
+            "+row": static(
                 (t / 2, sy / 2 + t, WALL_HEIGHT / 2), (x0 + sx + t / 2, cy, wz), rgba=WALL_COLOR
             ),
-            "-col": s.create_box(
-                (sx / 2, t / 2, WALL_HEIGHT / 2), (cx, y0 - t / 2, wz), rgba=WALL_COLOR
-            ),
-            "+col": s.create_box(
+            "-col": static((sx / 2, t / 2, WALL_HEIGHT / 2), (cx, y0 - t / 2, wz), rgba=WALL_COLOR),
+            "+col": static(
                 (sx / 2, t / 2, WALL_HEIGHT / 2), (cx, y0 + sy + t / 2, wz), rgba=WALL_COLOR
             ),
         }

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 
 import numpy as np
@@ -60,6 +60,8 @@ class Sim:
             deterministicOverlappingPairs=1, numSolverIterations=10, physicsClientId=self.client
         )
         self.time = 0.0
+        #: called after every physics step when set (recording frames, checking bodies)
+        self.on_step: Callable[[], None] | None = None
 
     # -- lifecycle ---------------------------------------------------------------
     def close(self) -> None:
@@ -83,6 +85,8 @@ class Sim:
         """Advance the physics ``n`` steps."""
         for _ in range(n):
             pb.stepSimulation(physicsClientId=self.client)
+            if self.on_step is not None:
+                self.on_step()
         self.time += n * self.timestep
 
     # -- bodies ------------------------------------------------------------------
@@ -114,8 +118,8 @@ class Sim:
         """Create a box; ``mass=0`` makes it static.
 
         Boxes use maximal coordinates by default: dynamic ones because PyBullet's continuous
-        collision detection acts on no others, static ones because a static multibody costs
-        the solver about five times as much per step. ``maximal=False`` is for a box that
+        collision detection acts on no others, static ones because they cost a fifth of what
+        a static multibody costs per step. ``maximal=False`` is for a box that
         a constraint ties to the arm: a fixed constraint between a multibody link and a
         maximal-coordinates body drifts by centimetres in PyBullet 3.2.7.
         """
@@ -243,6 +247,8 @@ class Sim:
                         body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c
                     )
             pb.stepSimulation(physicsClientId=c)
+            if self.on_step is not None:
+                self.on_step()
         self.time += n * self.timestep
 
     def set_inertia(
