@@ -40,7 +40,7 @@ from sb3_toss.patterns import ALL_CPATTERNS, CPattern, scene_for_pattern
 from .perception import Perception
 from .place import execute_place
 from .robot import GraspState
-from .scene import Grid, World
+from .scene import ARM_MODELS, Grid, World
 from .toss import execute_toss
 from .toss_env import ACTION_NVEC, action_to_angles, draw_grasp, make_observation
 
@@ -200,15 +200,33 @@ def placement_distance(outcome: TossOutcome) -> float:
 class Simulator:
     """One world and one tosser: simulates (environment, mode, seed) tasks and counts them.
 
+    Placements and the camera use the full arm's world; tosses, with ``arm="hand"``, a
+    second world of the same scene with the fast toss (see :class:`World`), reset to the
+    same occupancy before each toss.
+
     :param obj: the box
     :param tosser: the PT executor's model(s); None allows PP only
+    :param arm: the toss's robot, ``"hand"`` (fast, default) or ``"full"``
     """
 
-    def __init__(self, obj: BoxObject, tosser: Tosser | None) -> None:
+    def __init__(self, obj: BoxObject, tosser: Tosser | None, arm: str = "hand") -> None:
+        if arm not in ARM_MODELS:
+            raise ValueError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
         self.obj = obj
         self.world = World(obj)
+        self.arm = arm
+        self._toss_world: World | None = None
         self.tosser = tosser
         self.count = 0
+
+    @property
+    def toss_world(self) -> World:
+        """The world tosses run in (built on first use)."""
+        if self.arm == "full":
+            return self.world
+        if self._toss_world is None:
+            self._toss_world = World(self.obj, arm="hand")
+        return self._toss_world
 
     def place(
         self,
@@ -218,16 +236,22 @@ class Simulator:
         mode: str,
         reset: bool = True,
     ) -> TossOutcome:
-        """One placement by ``mode`` ("PP" or "PT") into ``slot`` of a grid."""
-        world = self.world
-        neighbours = world.reset(occupancy) if reset else self._neighbours(occupancy)
+        """One placement by ``mode`` ("PP" or "PT") into ``slot`` of a grid.
+
+        ``reset=False`` trusts that the placement world already holds ``occupancy``.
+        """
+        if mode not in ("PP", "PT"):
+            raise ValueError(f"mode {mode!r}: expected 'PP' or 'PT'")
+        if mode == "PT" and self.tosser is None:
+            raise ValueError("PT needs a toss model")
+        world = self.world if mode == "PP" else self.toss_world
+        if reset or world is not self.world:
+            neighbours = world.reset(occupancy)
+        else:
+            neighbours = self._neighbours(occupancy)
         self.count += 1
         if mode == "PP":
             return execute_place(world, slot, grasp, neighbours)
-        if mode != "PT":
-            raise ValueError(f"mode {mode!r}: expected 'PP' or 'PT'")
-        if self.tosser is None:
-            raise ValueError("PT needs a toss model")
         start, release = self.tosser.angles(self.obj, world.grid, slot, grasp)
         return execute_toss(world, slot, grasp, start, release, neighbours)
 
@@ -241,13 +265,17 @@ class Simulator:
 
     def close(self) -> None:
         self.world.close()
+        if self._toss_world is not None:
+            self._toss_world.close()
 
 
 @dataclass(frozen=True)
 class WorkerSpec:
-    """What a worker process needs to build its own simulators: model paths per object."""
+    """What a worker process needs to build its own simulators: model paths per object and
+    the toss's robot (see :class:`Simulator`)."""
 
     model_paths: dict[str, str]
+    arm: str = "hand"
 
 
 _WORKER: dict[str, Any] = {}
@@ -255,13 +283,14 @@ _WORKER: dict[str, Any] = {}
 
 def _worker_init(spec: WorkerSpec) -> None:
     _WORKER["tosser"] = Tosser.from_paths(spec.model_paths) if spec.model_paths else None
+    _WORKER["arm"] = spec.arm
     _WORKER["sims"] = {}
 
 
 def _worker_simulator(obj_name: str) -> Simulator:
     sims = _WORKER["sims"]
     if obj_name not in sims:
-        sims[obj_name] = Simulator(get_object(obj_name), _WORKER["tosser"])
+        sims[obj_name] = Simulator(get_object(obj_name), _WORKER["tosser"], _WORKER["arm"])
     return sims[obj_name]
 
 

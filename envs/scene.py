@@ -117,7 +117,9 @@ class World:
         # the solver); without the arm, maximal coordinates, a fifth of the step cost.
         static = functools.partial(s.create_box, maximal=arm == "hand")
         self.floor = static((3.0, 3.0, 0.01), (0.0, 0.0, -0.01), friction=0.6)
-        static((0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR)
+        self.pedestal = static(
+            (0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR
+        )
         base = (0.0, 0.0, PEDESTAL_HEIGHT)
         self.arm: Robot = (
             Arm(s, base)

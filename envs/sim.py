@@ -282,6 +282,12 @@ class Sim:
         """(other body, other link) pairs currently touching ``body``."""
         return {(c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)}
 
+    def contact_links(self, body: int) -> set[tuple[int, int, int]]:
+        """(own link, other body, other link) triples of ``body``'s current contacts."""
+        return {
+            (c[3], c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)
+        }
+
     def touching(self, body_a: int, body_b: int) -> bool:
         return bool(pb.getContactPoints(body_a, body_b, physicsClientId=self.client))
 

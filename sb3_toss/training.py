@@ -40,6 +40,7 @@ class TrainConfig:
     :param n_envs: simulators in parallel (subprocesses when > 1)
     :param seed: seed of the envs, the sampler and the network
     :param paper_state: the paper's exact 4-value observation with one fixed target
+    :param arm: the toss's robot: ``"hand"`` (the fast toss) or ``"full"`` (the full arm)
     :param reward: main-stage reward (paper eqs. 2-5); the prior stage uses its thresholds
         with ``mode="prior"``
     :param learning_rate: paper: 0.001
@@ -68,6 +69,7 @@ class TrainConfig:
     n_envs: int = 1
     seed: int = 0
     paper_state: bool = False
+    arm: str = "hand"
     reward: RewardConfig = field(default_factory=RewardConfig)
     learning_rate: float = 1e-3
     gamma: float = 0.8
@@ -92,6 +94,8 @@ class TrainConfig:
         else:
             get_object(self.object_name)
         object.__setattr__(self, "net_arch", tuple(int(v) for v in self.net_arch))
+        if self.arm not in ("hand", "full"):  # the settings of World(arm=...)
+            raise ValueError(f"arm={self.arm!r}: expected 'hand' or 'full'")
         if isinstance(self.reward, dict):
             object.__setattr__(self, "reward", RewardConfig.from_dict(self.reward))
         for name in (
@@ -181,6 +185,7 @@ def make_env_fn(config: TrainConfig, stage: str) -> Callable[[], Any]:
         "object_name": config.object_name,
         "size_mm": config.size_mm,
         "paper_state": config.paper_state,
+        "arm": config.arm,
         "reward_config": reward,
         "episode_length": config.episode_length,
     }

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     paths = model_paths(args)
     tosser = load_tosser(paths)
 
-    sim = Simulator(obj, tosser) if args.n_jobs == 1 else None
+    sim = Simulator(obj, tosser, args.arm) if args.n_jobs == 1 else None
     placements = []
     try:
         for name, tossed in chosen:
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
                 args.trials,
                 args.seed,
                 simulator=sim,
-                spec=WorkerSpec(paths),
+                spec=WorkerSpec(paths, args.arm),
                 n_jobs=args.n_jobs,
                 progress=not args.no_progress,
                 desc=f"arranging {name}",

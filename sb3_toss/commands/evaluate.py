@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
 
     envs = evaluation_set(obj)
     seeds = list(range(args.seeds))
-    sim = Simulator(obj, tosser) if args.n_jobs == 1 else None
+    sim = Simulator(obj, tosser, args.arm) if args.n_jobs == 1 else None
     try:
         tasks, outcomes, scores = evaluate_policy_patterns(
             obj.name,
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
             policies,
             Grid(obj).spacing,
             {obj.name: sim} if sim else None,
-            WorkerSpec(paths),
+            WorkerSpec(paths, args.arm),
             args.n_jobs,
             not args.no_progress,
             args.retry_failed,

@@ -28,6 +28,16 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_arm_option(p, "tosses (placements always use the full arm)")
+
+
+def add_arm_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--arm",
+        choices=("hand", "full"),
+        default="hand",
+        help=f"robot of the {what}: the fast hand-only toss (default) or the full arm",
+    )
 
 
 def model_paths(args: argparse.Namespace, default_object: str = "O1") -> dict[str, str]:
@@ -131,11 +141,11 @@ def _measure(obj_names, patterns, trials, args, tosser, paths):
         tasks += [(name, env, "PT", 0) for env in envs]
     sims = None
     if args.n_jobs == 1:
-        sims = {name: Simulator(get_object(name), tosser) for name in obj_names}
+        sims = {name: Simulator(get_object(name), tosser, args.arm) for name in obj_names}
     from sb3_toss.envs.arrangement import WorkerSpec
 
     outcomes = run_tasks(
-        tasks, sims, WorkerSpec(paths), args.n_jobs, not args.no_progress, "tossing"
+        tasks, sims, WorkerSpec(paths, args.arm), args.n_jobs, not args.no_progress, "tossing"
     )
     if sims:
         for s in sims.values():

@@ -14,6 +14,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fps", type=int, default=20, help="frames per second of simulated time")
     p.add_argument("--out", default="toss.gif", help="output GIF")
+    p.add_argument(
+        "--arm",
+        choices=("full", "hand"),
+        default="full",
+        help="the full arm (default, to watch) or the fast toss's hand alone",
+    )
     p.set_defaults(run=run)
 
 
@@ -33,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from sb3_toss.envs.toss import execute_toss
     from sb3_toss.envs.toss_env import TossEnv, action_to_angles
 
-    env = TossEnv(object_name=args.object, cpattern=args.cpattern)
+    env = TossEnv(object_name=args.object, cpattern=args.cpattern, arm=args.arm)
     try:
         obs, info = env.reset(seed=args.seed)
         if args.model is not None:

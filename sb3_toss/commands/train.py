@@ -40,6 +40,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the paper's 4-value observation with one fixed target slot",
     )
     p.add_argument(
+        "--arm",
+        choices=("hand", "full"),
+        default=None,
+        help="robot of the toss: the fast hand-only toss (default) or the full arm",
+    )
+    p.add_argument(
         "--config",
         default=None,
         help="JSON config to start from (a run's config.json, or tune --best)",
@@ -82,6 +88,8 @@ def _config(args: argparse.Namespace):
             changes[name] = value
     if args.paper_state:
         changes["paper_state"] = True
+    if args.arm is not None:
+        changes["arm"] = args.arm
     config = replace(config, **changes)
     run_dir = Path(args.run_dir or f"runs/{config.label}-seed{config.seed}")
     return config, run_dir
