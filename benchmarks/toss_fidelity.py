@@ -37,9 +37,13 @@ GOAL_KS_P = 0.01
 GOAL_IN_SLOT_POINTS = 2.0
 
 
-def run(arm: str, object_name: str, tosses: int, seed: int) -> tuple[list[dict], float]:
+def run(
+    arm: str, object_name: str, tosses: int, seed: int, hand_mass: float | None = None
+) -> tuple[list[dict], float]:
     """``tosses`` seeded tosses in one simulation; their info dicts and the CPU seconds."""
     env = gym.make("sb3_toss/Toss-v0", object_name=object_name, arm=arm)
+    if hand_mass is not None and arm == "hand":
+        env.unwrapped.world.arm.part_mass = hand_mass
     space = env.action_space
     infos = []
     t0 = time.process_time()
@@ -107,14 +111,19 @@ def main() -> None:
     parser.add_argument("--tosses", type=int, default=1000, help="tosses (default 1000)")
     parser.add_argument("--object", default="O1", help="O1-O3 or U1-U3 (default O1)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--hand-mass", type=float, default=None, help="kg per driven part of the hand (2)"
+    )
     args = parser.parse_args()
     if args.tosses < 1:
         parser.error(f"--tosses {args.tosses}: must be at least 1")
     if args.seed < 0:
         parser.error(f"--seed {args.seed}: must be at least 0")
+    if args.hand_mass is not None and not args.hand_mass > 0:
+        parser.error(f"--hand-mass {args.hand_mass}: must be positive")
     get_object(args.object)  # a bad name fails here, before anything runs
 
-    hand, t_hand = run("hand", args.object, args.tosses, args.seed)
+    hand, t_hand = run("hand", args.object, args.tosses, args.seed, args.hand_mass)
     full, t_full = run("full", args.object, args.tosses, args.seed)
     r = compare(hand, full)
 

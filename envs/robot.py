@@ -29,8 +29,6 @@ FINGER_JOINTS = (8, 9)
 GRASP_LINK = 10
 GRIPPER_LINK = 7
 GRIPPER_COM_Z = 0.06  # inertial origin of gripper_base in the URDF
-GRIPPER_MASS = 0.7
-GRIPPER_INERTIA = (0.0012, 0.0012, 0.0008)
 # The hand alone (see Hand), shaped as the URDF's gripper: housing and finger boxes, their
 # centres along the flange z axis.
 PALM_HALF = (0.035, 0.08, GRIPPER_BODY / 2)
@@ -41,13 +39,10 @@ BASE_RADIUS, BASE_HEIGHT = 0.075, 0.09
 HAND_COLOR = (0.1, 0.1, 0.1, 1.0)
 # The mass of each driven part. Reset to the kinematic pose every step, a part is moved by
 # the box only within a step, as much as this mass lets it: the give of a motor-driven
-# arm. Release velocities agree best with the full arm's at 2 kg (mean error 1.1% against
-# 1.7% at 1000 kg, 400 tosses on each of two seeds; see the README).
+# arm. Release velocities agree best with the full arm's at about 2 kg (the README's
+# fidelity benchmark, --hand-mass).
 HAND_MASS = 2.0
 HAND_PARK = (3.0, -3.0, 0.5)
-PALM_INERTIA = tuple(
-    HAND_MASS / 3 * (b * b + c * c) for b, c in ((0.08, 0.065), (0.035, 0.065), (0.035, 0.08))
-)
 # The hand's extent in the flange frame (housing, and fingers at full stroke) and the gap
 # beyond it at which a released box can no longer meet it: more than the box and the
 # hand move apart in the two steps between looks. Measured on the full arm, a box that has
@@ -304,6 +299,8 @@ class Hand(Robot):
     ):
         super().__init__(sim, base_position, yaw)
         self.box_radius = float(box_radius)
+        #: mass of each driven part (kg), taken when the part starts moving
+        self.part_mass = HAND_MASS
         # The housing is a multibody (a base without joints): the grasp constraint from it
         # to the multibody box is then as stable as the full arm's.
         part = {"mass": HAND_MASS, "rgba": HAND_COLOR, "restitution": 0.0, "spinning": 0.0}
@@ -339,11 +336,18 @@ class Hand(Robot):
         self._moving -= parts
 
     def _thaw(self, parts: set[int]) -> None:
+        m = self.part_mass
         for b in parts - self._moving:
             if b == self.palm:  # a multibody base needs its inertia given with the mass
-                self.sim.set_inertia(b, -1, HAND_MASS, PALM_INERTIA)
+                hx, hy, hz = PALM_HALF
+                inertia = (
+                    m / 3 * (hy**2 + hz**2),
+                    m / 3 * (hx**2 + hz**2),
+                    m / 3 * (hx**2 + hy**2),
+                )
+                self.sim.set_inertia(b, -1, m, inertia)
             else:
-                self.sim.set_mass(b, HAND_MASS)
+                self.sim.set_mass(b, m)
         self._moving |= parts
 
     def _leave(self) -> None:

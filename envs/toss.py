@@ -202,7 +202,7 @@ def execute_toss(
     arm.release()
     box = world.hand_over()
 
-    # Flight and landing. Plain floats here: this loop runs some 150 times a toss.
+    # Flight and landing. Plain floats here: this loop runs some 70 times a toss.
     roll = yaw = 0.0
     touched: set[int] = set()
     finger_contact = False
