@@ -117,6 +117,8 @@ def assert_valid_actions(actions: np.ndarray, space: spaces.MultiDiscrete) -> No
         {"td_target": "independent"},
         {"branch_exploration": "independent"},
         {"policy_kwargs": {"dueling": True}, "td_target": "independent", "n_steps": 3},
+        {"policy_kwargs": {"head": "sequential"}},
+        {"policy_kwargs": {"head": "sequential", "head_arch": [16]}, "n_steps": 3},
     ],
 )
 def test_run(kwargs):
@@ -418,8 +420,9 @@ def test_save_load(tmp_path):
     np.testing.assert_array_equal(no_env.predict(obs, deterministic=True)[0], before)
 
 
-def test_load_in_fresh_process(tmp_path):
-    model = small_model()
+@pytest.mark.parametrize("head", ["branching", "sequential"])
+def test_load_in_fresh_process(tmp_path, head):
+    model = small_model(policy_kwargs={"head": head})
     model.learn(200)
     obs = fixed_obs()
     np.save(tmp_path / "obs.npy", obs)
@@ -547,3 +550,86 @@ def test_callbacks_and_evaluate_policy(tmp_path):
     mean_reward, std_reward = evaluate_policy(model, eval_env, n_eval_episodes=5)
     # ep_length 5, reward in [0, 1] per step
     assert 0.0 <= mean_reward <= 5.0 and std_reward >= 0.0
+
+
+# --------------------------------------------------------------------------- sequential heads
+
+
+class CoupledEnv(gym.Env):
+    """One-step task whose factors only pay together: reward 1 when ``(a0 + a1) % n``
+    equals the observed target, else 0.5 for the "safe" ``a0 == 0``, else 0.
+
+    Under exploration each factor's average reward favours the safe bin and tells nothing
+    about the coupled one, the trap an independent (branching) head falls into.
+    """
+
+    def __init__(self, n: int = 8) -> None:
+        self.n = n
+        self.observation_space = spaces.Box(0.0, 1.0, (n,), np.float32)
+        self.action_space = spaces.MultiDiscrete([n, n])
+        self.target = 0
+
+    def _obs(self) -> np.ndarray:
+        obs = np.zeros(self.n, np.float32)
+        obs[self.target] = 1.0
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.target = int(self.np_random.integers(self.n))
+        return self._obs(), {}
+
+    def step(self, action):
+        if (int(action[0]) + int(action[1])) % self.n == self.target:
+            reward = 1.0
+        else:
+            reward = 0.5 if int(action[0]) == 0 else 0.0
+        self.target = int(self.np_random.integers(self.n))
+        return self._obs(), reward, True, False, {}
+
+
+def _coupled_success(head: str) -> float:
+    env = CoupledEnv()
+    model = BranchingDQN(
+        "MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"head": head, "net_arch": [64, 64]}
+    )
+    model.learn(2000)
+    test_env, hits = CoupledEnv(), 0
+    for i in range(200):
+        obs, _ = test_env.reset(seed=10_000 + i)
+        action, _ = model.predict(obs, deterministic=True)
+        hits += test_env.step(action)[1] == 1.0
+    return hits / 200
+
+
+def test_sequential_heads_learn_coupled_factors_that_branching_heads_miss():
+    # Paper defaults (epsilon 0.95 -> 0.05 over 2,000 steps). Measured over seeds 0-3:
+    # sequential 100% each, branching 11-34%.
+    assert _coupled_success("sequential") >= 0.9
+    assert _coupled_success("branching") < 0.5
+
+
+def test_sequential_greedy_decoding_is_the_teacher_forced_argmax():
+    model = small_model(policy_kwargs={"head": "sequential"})
+    model.learn(150)
+    q_net = model.q_net
+    obs = th.as_tensor(fixed_obs())
+    with th.no_grad():
+        greedy = q_net.greedy_indices(q_net.q_values_flat(obs))
+        forced = q_net.prefix_q_values(obs, greedy)
+        np.testing.assert_allclose(forced.numpy(), q_net.q_values_flat(obs).numpy(), atol=1e-6)
+        # Changing an earlier choice changes what the later heads see.
+        other = greedy.clone()
+        other[:, 0] = (other[:, 0] + 1) % int(q_net.nvec[0])
+        moved = q_net.prefix_q_values(obs, other)
+        start = int(q_net.offsets[1])
+        assert not th.allclose(moved[:, start:], forced[:, start:])
+    assert q_net.heads[1][0].in_features == q_net.latent_dim + int(q_net.nvec[0])
+    assert sum(head[-1].out_features for head in q_net.heads) == sum(SMALL_NVEC)
+
+
+def test_sequential_head_options_are_checked():
+    with pytest.raises(ValueError, match="head='deep'"):
+        small_model(policy_kwargs={"head": "deep"})
+    with pytest.raises(ValueError, match="dueling aggregation needs head='branching'"):
+        small_model(policy_kwargs={"head": "sequential", "dueling": True})

@@ -210,6 +210,14 @@ class BranchingDQN(DQN):
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            if q_net.head == "sequential":
+                loss = self._sequential_loss(replay_data, discounts)
+                losses.append(loss.detach())
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
+                self.policy.optimizer.step()
+                continue
 
             with th.no_grad():
                 # Double Q-learning per branch: the online net picks, the target net evaluates.
@@ -243,6 +251,30 @@ class BranchingDQN(DQN):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
             self.logger.record("train/loss", th.stack(losses).mean().item())
+
+    def _sequential_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
+        """Huber loss of sequential heads (Metz et al. 2017): head ``d`` at the stored
+        prefix learns the best value head ``d + 1`` sees after it; the last head learns the
+        TD target, with double Q-learning on the greedy decoding of the next state."""
+        q_net, q_net_target = self.q_net, self.q_net_target
+        offsets, nvec = q_net.offsets, q_net.nvec
+        indices = data.actions.long() - q_net.action_start
+        n = q_net.n_branches
+        with th.no_grad():
+            next_indices = q_net.greedy_indices(q_net.q_values_flat(data.next_observations))
+            next_q = q_net_target.prefix_q_values(data.next_observations, next_indices)
+            last = next_q.gather(1, next_indices[:, -1:] + offsets[-1])
+            target_last = data.rewards + (1 - data.dones) * discounts * last
+        here = q_net.prefix_q_values(data.observations, indices)
+        with th.no_grad():
+            # Within the action, the online net's own next head is the target: a target
+            # network here would delay what the last head learns by n - 1 of its updates.
+            inner = [
+                here[:, int(offsets[d + 1]) : int(offsets[d + 1] + nvec[d + 1])].max(dim=1).values
+                for d in range(n - 1)
+            ]
+            targets = th.cat([th.stack(inner, dim=1), target_last], dim=1) if inner else target_last
+        return F.smooth_l1_loss(here.gather(1, indices + offsets), targets)
 
     def predict(
         self,

@@ -13,6 +13,10 @@ from stable_baselines3.common.torch_layers import (
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+from torch.nn import functional as F
+
+#: Q-head architectures: one independent head per factor, or heads that see earlier choices
+HEADS = ("branching", "sequential")
 
 
 def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN") -> None:
@@ -72,8 +76,15 @@ class BranchingQNetwork(BasePolicy):
     :param activation_fn: Activation function
     :param dueling: Whether to use the dueling aggregation
         ``Q_d = V + A_d - mean(A_d)`` with one state-value head shared by all branches
+        (branching heads only)
     :param normalize_images: Whether to normalize images or not,
          dividing by 255.0 (True by default)
+    :param head: ``"branching"``: one linear head per factor on the torso (BDQ);
+        ``"sequential"``: head ``d`` also sees one-hot codes of the bins chosen for factors
+        ``< d`` and is a small MLP, so the factors' values can depend on each other (Metz et
+        al., "Discrete Sequential Prediction of Continuous Actions for Deep RL", 2017,
+        https://arxiv.org/abs/1705.05035); greedy actions are decoded factor by factor
+    :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
     """
 
     action_space: spaces.MultiDiscrete
@@ -88,8 +99,14 @@ class BranchingQNetwork(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         dueling: bool = False,
         normalize_images: bool = True,
+        head: str = "branching",
+        head_arch: list[int] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if head not in HEADS:
+            raise ValueError(f"head={head!r}: expected one of {', '.join(map(repr, HEADS))}")
+        if head == "sequential" and dueling:
+            raise ValueError("dueling aggregation needs head='branching'")
         super().__init__(
             observation_space,
             action_space,
@@ -104,6 +121,8 @@ class BranchingQNetwork(BasePolicy):
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.dueling = dueling
+        self.head = head
+        self.head_arch = list(head_arch) if head_arch is not None else [128]
 
         nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
         self.n_branches = len(nvec)
@@ -113,7 +132,18 @@ class BranchingQNetwork(BasePolicy):
 
         self.torso = nn.Sequential(*create_mlp(self.features_dim, -1, net_arch, activation_fn))
         last_dim = net_arch[-1] if len(net_arch) > 0 else self.features_dim
-        self.heads = nn.Linear(last_dim, n_outputs)
+        self.latent_dim = last_dim
+        if head == "branching":
+            self.heads: nn.Module = nn.Linear(last_dim, n_outputs)
+        else:
+            self.heads = nn.ModuleList(
+                nn.Sequential(
+                    *create_mlp(
+                        last_dim + int(offsets[d]), int(nvec[d]), self.head_arch, activation_fn
+                    )
+                )
+                for d in range(self.n_branches)
+            )
         self.value_head = nn.Linear(last_dim, 1) if dueling else None
 
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
@@ -136,21 +166,60 @@ class BranchingQNetwork(BasePolicy):
             pad_index[d, :n] = np.arange(offset, offset + n)
         self.register_buffer("pad_index", th.as_tensor(pad_index.reshape(-1)), persistent=False)
 
+    def latent(self, obs: PyTorchObs) -> th.Tensor:
+        """The shared torso's output."""
+        return self.torso(self.extract_features(obs, self.features_extractor))
+
     def q_values_flat(self, obs: PyTorchObs) -> th.Tensor:
         """
         Q-values of all branches, concatenated.
+
+        For sequential heads, head ``d`` is evaluated after the greedy choices of the heads
+        before it, so the per-branch argmax of the result is the greedy action.
 
         :param obs: Observation
         :return: Tensor of shape ``(batch, sum(nvec))``; branch ``d`` occupies columns
             ``offsets[d]:offsets[d] + nvec[d]``.
         """
-        latent = self.torso(self.extract_features(obs, self.features_extractor))
+        latent = self.latent(obs)
+        if self.head == "sequential":
+            return self._decode(latent)
         q_values = self.heads(latent)
         if self.value_head is not None:
             q_values = dueling_aggregate(
                 self.value_head(latent), q_values, self.branch_index, self.nvec
             )
         return q_values
+
+    def _decode(self, latent: th.Tensor) -> th.Tensor:
+        """Sequential heads, each after the greedy choices of those before it."""
+        parts, inputs = [], latent
+        for d, head in enumerate(self.heads):
+            q = head(inputs)
+            parts.append(q)
+            if d + 1 < self.n_branches:
+                chosen = F.one_hot(q.max(dim=1).indices, q.shape[1]).to(latent.dtype)
+                inputs = th.cat([inputs, chosen], dim=1)
+        return th.cat(parts, dim=1)
+
+    def prefix_q_values(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
+        """
+        Sequential heads evaluated after given choices (teacher forcing).
+
+        :param obs: Observation
+        :param indices: 0-based bins of every factor, shape ``(batch, n_branches)``
+        :return: Tensor of shape ``(batch, sum(nvec))``: head ``d`` given ``indices[:, :d]``
+        """
+        latent = self.latent(obs)
+        codes = [
+            F.one_hot(indices[:, d], int(self.nvec[d])).to(latent.dtype)
+            for d in range(self.n_branches - 1)
+        ]
+        inputs = th.cat([latent, *codes], dim=1)
+        width = self.latent_dim + self.offsets
+        return th.cat(
+            [head(inputs[:, : int(width[d])]) for d, head in enumerate(self.heads)], dim=1
+        )
 
     def pad(self, q_flat: th.Tensor) -> th.Tensor:
         """
@@ -195,6 +264,8 @@ class BranchingQNetwork(BasePolicy):
                 activation_fn=self.activation_fn,
                 dueling=self.dueling,
                 features_extractor=self.features_extractor,
+                head=self.head,
+                head_arch=self.head_arch,
             )
         )
         return data
@@ -219,6 +290,8 @@ class BranchingDQNPolicy(BasePolicy):
         ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments,
         excluding the learning rate, to pass to the optimizer
+    :param head: ``"branching"`` or ``"sequential"``, see :class:`BranchingQNetwork`
+    :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
     """
 
     q_net: BranchingQNetwork
@@ -237,6 +310,8 @@ class BranchingDQNPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        head: str = "branching",
+        head_arch: list[int] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         super().__init__(
@@ -263,6 +338,8 @@ class BranchingDQNPolicy(BasePolicy):
             "activation_fn": self.activation_fn,
             "dueling": self.dueling,
             "normalize_images": normalize_images,
+            "head": head,
+            "head_arch": head_arch,
         }
 
         self._build(lr_schedule)
@@ -305,6 +382,8 @@ class BranchingDQNPolicy(BasePolicy):
                 net_arch=self.net_args["net_arch"],
                 activation_fn=self.net_args["activation_fn"],
                 dueling=self.net_args["dueling"],
+                head=self.net_args["head"],
+                head_arch=self.net_args["head_arch"],
                 lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
