@@ -119,6 +119,7 @@ def assert_valid_actions(actions: np.ndarray, space: spaces.MultiDiscrete) -> No
         {"policy_kwargs": {"dueling": True}, "td_target": "independent", "n_steps": 3},
         {"policy_kwargs": {"head": "sequential"}},
         {"policy_kwargs": {"head": "sequential", "head_arch": [16]}, "n_steps": 3},
+        {"policy_kwargs": {"head": "sequential", "prefix_code": "value"}},
     ],
 )
 def test_run(kwargs):
@@ -603,8 +604,8 @@ def _coupled_success(head: str) -> float:
 
 
 def test_sequential_heads_learn_coupled_factors_that_branching_heads_miss():
-    # Paper defaults (epsilon 0.95 -> 0.05 over 2,000 steps). Measured over seeds 0-3:
-    # sequential 100% each, branching 11-34%.
+    # Paper defaults (epsilon 0.95 -> 0.05 over 2,000 steps). Measured at seed 0:
+    # sequential 100%, branching 11%.
     assert _coupled_success("sequential") >= 0.9
     assert _coupled_success("branching") < 0.5
 
@@ -633,3 +634,11 @@ def test_sequential_head_options_are_checked():
         small_model(policy_kwargs={"head": "deep"})
     with pytest.raises(ValueError, match="dueling aggregation needs head='branching'"):
         small_model(policy_kwargs={"head": "sequential", "dueling": True})
+    with pytest.raises(ValueError, match="prefix_code='bins'"):
+        small_model(policy_kwargs={"head": "sequential", "prefix_code": "bins"})
+
+
+def test_value_prefix_code_gives_each_head_one_input_per_earlier_factor():
+    model = small_model(policy_kwargs={"head": "sequential", "prefix_code": "value"})
+    widths = [head[0].in_features - model.q_net.latent_dim for head in model.q_net.heads]
+    assert widths == list(range(len(SMALL_NVEC)))

@@ -17,6 +17,7 @@ from torch.nn import functional as F
 
 #: Q-head architectures: one independent head per factor, or heads that see earlier choices
 HEADS = ("branching", "sequential")
+PREFIX_CODES = ("onehot", "value")
 
 
 def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN") -> None:
@@ -85,6 +86,9 @@ class BranchingQNetwork(BasePolicy):
         al., "Discrete Sequential Prediction of Continuous Actions for Deep RL", 2017,
         https://arxiv.org/abs/1705.05035); greedy actions are decoded factor by factor
     :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
+    :param prefix_code: How a sequential head sees an earlier choice: ``"onehot"`` (one
+        input per bin) or ``"value"`` (one input per factor, the bin scaled to [-1, 1], so
+        that neighbouring bins, such as neighbouring joint angles, look alike)
     """
 
     action_space: spaces.MultiDiscrete
@@ -101,8 +105,13 @@ class BranchingQNetwork(BasePolicy):
         normalize_images: bool = True,
         head: str = "branching",
         head_arch: list[int] | None = None,
+        prefix_code: str = "onehot",
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if prefix_code not in PREFIX_CODES:
+            raise ValueError(
+                f"prefix_code={prefix_code!r}: expected one of {', '.join(map(repr, PREFIX_CODES))}"
+            )
         if head not in HEADS:
             raise ValueError(f"head={head!r}: expected one of {', '.join(map(repr, HEADS))}")
         if head == "sequential" and dueling:
@@ -123,12 +132,15 @@ class BranchingQNetwork(BasePolicy):
         self.dueling = dueling
         self.head = head
         self.head_arch = list(head_arch) if head_arch is not None else [128]
+        self.prefix_code = prefix_code
 
         nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
         self.n_branches = len(nvec)
         self.max_actions = int(nvec.max())
         n_outputs = int(nvec.sum())
         offsets = np.concatenate([[0], np.cumsum(nvec)[:-1]])
+        # Inputs a sequential head gets for the choices before it.
+        code_width = offsets if prefix_code == "onehot" else np.arange(len(nvec))
 
         self.torso = nn.Sequential(*create_mlp(self.features_dim, -1, net_arch, activation_fn))
         last_dim = net_arch[-1] if len(net_arch) > 0 else self.features_dim
@@ -139,7 +151,7 @@ class BranchingQNetwork(BasePolicy):
             self.heads = nn.ModuleList(
                 nn.Sequential(
                     *create_mlp(
-                        last_dim + int(offsets[d]), int(nvec[d]), self.head_arch, activation_fn
+                        last_dim + int(code_width[d]), int(nvec[d]), self.head_arch, activation_fn
                     )
                 )
                 for d in range(self.n_branches)
@@ -149,6 +161,9 @@ class BranchingQNetwork(BasePolicy):
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
         self.register_buffer("nvec", th.as_tensor(nvec), persistent=False)
         self.register_buffer("offsets", th.as_tensor(offsets, dtype=th.int64), persistent=False)
+        self.register_buffer(
+            "code_width", th.as_tensor(code_width, dtype=th.int64), persistent=False
+        )
         self.register_buffer(
             "branch_index",
             th.repeat_interleave(th.arange(self.n_branches), th.as_tensor(nvec)),
@@ -198,9 +213,15 @@ class BranchingQNetwork(BasePolicy):
             q = head(inputs)
             parts.append(q)
             if d + 1 < self.n_branches:
-                chosen = F.one_hot(q.max(dim=1).indices, q.shape[1]).to(latent.dtype)
-                inputs = th.cat([inputs, chosen], dim=1)
+                inputs = th.cat([inputs, self._code(q.max(dim=1).indices, d, latent)], dim=1)
         return th.cat(parts, dim=1)
+
+    def _code(self, index: th.Tensor, d: int, like: th.Tensor) -> th.Tensor:
+        """Factor ``d``'s chosen bins as a sequential head's input."""
+        n = int(self.nvec[d])
+        if self.prefix_code == "onehot":
+            return F.one_hot(index, n).to(like.dtype)
+        return (2.0 * index.to(like.dtype) / max(n - 1, 1) - 1.0).unsqueeze(1)
 
     def prefix_q_values(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
         """
@@ -211,12 +232,9 @@ class BranchingQNetwork(BasePolicy):
         :return: Tensor of shape ``(batch, sum(nvec))``: head ``d`` given ``indices[:, :d]``
         """
         latent = self.latent(obs)
-        codes = [
-            F.one_hot(indices[:, d], int(self.nvec[d])).to(latent.dtype)
-            for d in range(self.n_branches - 1)
-        ]
+        codes = [self._code(indices[:, d], d, latent) for d in range(self.n_branches - 1)]
         inputs = th.cat([latent, *codes], dim=1)
-        width = self.latent_dim + self.offsets
+        width = self.latent_dim + self.code_width
         return th.cat(
             [head(inputs[:, : int(width[d])]) for d, head in enumerate(self.heads)], dim=1
         )
@@ -266,6 +284,7 @@ class BranchingQNetwork(BasePolicy):
                 features_extractor=self.features_extractor,
                 head=self.head,
                 head_arch=self.head_arch,
+                prefix_code=self.prefix_code,
             )
         )
         return data
@@ -292,6 +311,7 @@ class BranchingDQNPolicy(BasePolicy):
         excluding the learning rate, to pass to the optimizer
     :param head: ``"branching"`` or ``"sequential"``, see :class:`BranchingQNetwork`
     :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
+    :param prefix_code: ``"onehot"`` or ``"value"``, see :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -312,6 +332,7 @@ class BranchingDQNPolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         head: str = "branching",
         head_arch: list[int] | None = None,
+        prefix_code: str = "onehot",
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         super().__init__(
@@ -340,6 +361,7 @@ class BranchingDQNPolicy(BasePolicy):
             "normalize_images": normalize_images,
             "head": head,
             "head_arch": head_arch,
+            "prefix_code": prefix_code,
         }
 
         self._build(lr_schedule)
@@ -384,6 +406,7 @@ class BranchingDQNPolicy(BasePolicy):
                 dueling=self.net_args["dueling"],
                 head=self.net_args["head"],
                 head_arch=self.net_args["head_arch"],
+                prefix_code=self.net_args["prefix_code"],
                 lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
