@@ -55,6 +55,8 @@ class TrainConfig:
     :param learning_starts: tosses before the first gradient step
     :param target_update_interval: tosses between target-network updates
     :param dueling: dueling aggregation of the branch heads
+    :param head: Q-heads, ``"branching"`` (the paper's) or ``"sequential"`` (see
+        :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
     :param td_target: ``"mean"`` (BDQ) or ``"independent"``
     :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"``
     :param gradient_steps: gradient steps per toss
@@ -82,6 +84,7 @@ class TrainConfig:
     learning_starts: int = 100
     target_update_interval: int = 500
     dueling: bool = False
+    head: str = "branching"
     td_target: str = "mean"
     branch_exploration: str = "joint"
     gradient_steps: int = 1
@@ -96,6 +99,10 @@ class TrainConfig:
         object.__setattr__(self, "net_arch", tuple(int(v) for v in self.net_arch))
         if self.arm not in ("hand", "full"):  # the settings of World(arm=...)
             raise ValueError(f"arm={self.arm!r}: expected 'hand' or 'full'")
+        if self.head not in ("branching", "sequential"):
+            raise ValueError(f"head={self.head!r}: expected 'branching' or 'sequential'")
+        if self.head == "sequential" and self.dueling:
+            raise ValueError("dueling=True needs head='branching'")
         if isinstance(self.reward, dict):
             object.__setattr__(self, "reward", RewardConfig.from_dict(self.reward))
         for name in (
@@ -232,7 +239,11 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None):
         gradient_steps=config.gradient_steps * config.n_envs,
         td_target=config.td_target,
         branch_exploration=config.branch_exploration,
-        policy_kwargs={"net_arch": list(config.net_arch), "dueling": config.dueling},
+        policy_kwargs={
+            "net_arch": list(config.net_arch),
+            "dueling": config.dueling,
+            "head": config.head,
+        },
         tensorboard_log=tensorboard_log,
         seed=config.seed,
         device="cpu",

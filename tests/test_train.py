@@ -43,6 +43,9 @@ def test_config_round_trip(tmp_path):
         ({"object_name": "O7"}, "O7"),
         ({"gamma": 1.5}, "gamma=1.5"),
         ({"size_mm": (100.0, -5.0, 20.0)}, "-5"),
+        ({"arm": "half"}, "arm='half'"),
+        ({"head": "deep"}, "head='deep'"),
+        ({"head": "sequential", "dueling": True}, "dueling=True needs head='branching'"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):
@@ -77,6 +80,14 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
+
+
+def test_train_sequential_heads_on_the_full_arm(tmp_path):
+    config = replace(TINY, head="sequential", arm="full")
+    train(config, tmp_path, progress_bar=False)
+    loaded = BranchingDQN.load(tmp_path / "model.zip")
+    assert loaded.q_net.head == "sequential"
+    assert TrainConfig.load(tmp_path / "config.json").arm == "full"
 
 
 def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
