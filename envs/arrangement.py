@@ -1,7 +1,7 @@
 """The Task Determinator's simulations: the 48-environment set and the 12 + 8 arrangement run.
 
-Evaluation set (SPEC section 4): 4 environments per C-pattern, 48 in all. Environment ``j``
-of C-pattern ``i`` (SPEC order) is drawn from ``numpy.random.default_rng([seed, i, j])``
+Evaluation set (docs/design.md, section 4): 4 environments per C-pattern, 48 in all. Environment ``j``
+of C-pattern ``i`` (the fixed order of the 12) is drawn from ``numpy.random.default_rng([seed, i, j])``
 with :data:`EVAL_SEED` by default: a full 4 x 5 occupancy from
 :func:`~sb3_toss.patterns.scene_for_pattern` (target slot with the pattern's walls, its
 neighbours boxed as the pattern says, every other slot filled with probability
@@ -13,7 +13,7 @@ uses its own grasp; seed ``s > 0`` draws another grasp from ``default_rng([seed,
 Each (environment, mode, seed) is simulated once; every policy pattern is then scored from
 those outcomes (:func:`~sb3_toss.determinator.score_policy_patterns`).
 
-Arrangement run (SPEC section 5): 12 boxes preplaced in random slots, the other 8 placed one
+Arrangement run (docs/design.md, section 5): 12 boxes preplaced in random slots, the other 8 placed one
 at a time into a free slot chosen at random among those perception reports free; the
 C-pattern of that slot (from perception) decides PP or PT by the policy pattern. A placement
 succeeds when the box rests upright inside its slot. As in the paper, failures are repaired
@@ -153,7 +153,7 @@ class Tosser:
     """The PT executor's brain: asks a trained model for the joint angles of a toss.
 
     An object without its own model uses the model of the nearest trained object (same
-    category, smallest sum of squared side differences; SPEC section 2).
+    category, smallest sum of squared side differences; docs/design.md, section 2).
 
     :param models: trained object name -> loaded model
     """
@@ -369,7 +369,7 @@ def environment_outcomes(
     """One :class:`EnvironmentOutcome` per (environment, seed) from the PP and PT outcomes.
 
     :param retry_failed: charge a failed toss the time of the PP that has to follow it (the
-        box must still reach its slot). SPEC's f2 counts motion time only (False): then a toss
+        box must still reach its slot). Without it (False) f2 counts motion time only: then a toss
         never lowers f1 + f2 (f1 loses at most 1/N, f2 gains 1/N) and all-PT always wins;
         with the retry a toss pays off only where it succeeds about half the time or more.
     """

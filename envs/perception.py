@@ -1,6 +1,6 @@
 """Perception of the container: RGB-D camera -> instances -> box centres -> occupied slots.
 
-The paper's pipeline (Sec. II-A, SPEC section 6): an RGB-D sensor above the workspace,
+The paper's pipeline (Sec. II-A; docs/design.md, section 6): an RGB-D sensor above the workspace,
 instance segmentation (Detic in the paper) giving each object's region and category, a
 bounding box from the region and its centre, free slots where no centre lies, and the
 C-pattern of a free slot from what borders its sides. In simulation the renderer's

@@ -12,7 +12,7 @@ from sb3_toss.objects import BoxObject
 from .robot import Arm, Hand, Robot
 from .sim import Sim
 
-SHELF_HEIGHT = 0.30  # placement surface (SPEC section 1)
+SHELF_HEIGHT = 0.30  # placement surface (docs/design.md, section 1)
 PEDESTAL_HEIGHT = 0.40
 WALL_THICKNESS = 0.02
 WALL_HEIGHT = 0.06

@@ -1,4 +1,6 @@
-"""Task determinator: score every policy pattern on the same simulated outcomes (SPEC sec. 4).
+"""Task determinator: score every policy pattern on the same simulated outcomes.
+
+The reading of f1, f2 and the policy patterns: docs/design.md, section 4.
 
 Each environment is simulated once with PP and once with PT; a policy pattern then only
 chooses, per environment, which of the two outcomes counts. Scoring is pure arithmetic.
@@ -39,7 +41,7 @@ def f1_accuracy(distance: float, spacing: float) -> float:
 def f2_efficiency(t: float, t_all_pp: float, t_all_pt: float) -> float:
     """Efficiency ``(T_allPP - T) / (T_allPP - T_allPT)`` clipped to [0, 1].
 
-    1 is as fast as all-PT, 0 as slow as all-PP (SPEC's reading of the paper). When the two
+    1 is as fast as all-PT, 0 as slow as all-PP (our reading of the paper, docs/design.md). When the two
     ends coincide there is nothing to gain: 1.0 if ``t <= t_all_pt`` (no slower than the
     common time), else 0.0.
 

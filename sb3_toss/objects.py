@@ -15,7 +15,7 @@ from dataclasses import dataclass
 # given in millimetres where metres were expected.
 MAX_SIDE_M = 0.5
 
-# Width x depth x height [mm], SPEC section 2 (paper Sec. IV and V).
+# Width x depth x height [mm], paper Sec. IV and V (docs/design.md, section 2).
 _CATALOGUE_MM: dict[str, tuple[float, float, float]] = {
     "O1": (116.0, 49.0, 135.0),
     "O2": (65.0, 30.0, 93.0),

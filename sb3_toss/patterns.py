@@ -2,8 +2,8 @@
 
 A box in its slot touches the floor (always; fixed) and, on each of its four sides, nothing,
 a container wall (fixed) or a preplaced box (movable). ``CXFYMZ``: X contacts = Y fixed +
-Z movable (SPEC section 3). Ranking the patterns by PT success rate gives the policy
-patterns ``P0`` (all PP) ... ``Pn`` (all PT) of SPEC section 4.
+Z movable (docs/design.md, section 3). Ranking the patterns by PT success rate gives the policy
+patterns ``P0`` (all PP) ... ``Pn`` (all PT) (docs/design.md, section 4).
 """
 
 from __future__ import annotations
@@ -70,10 +70,9 @@ def _cp(f: int, m: int) -> CPattern:
     return CPattern(f + m, f, m)
 
 
-# SPEC section 3 order: by number of fixed surfaces, then of movable ones.
+# The fixed order of the 12 (docs/design.md, section 3): by number of fixed surfaces, then of movable ones.
 ALL_CPATTERNS: tuple[CPattern, ...] = tuple(_cp(f, m) for f in (1, 2, 3) for m in range(6 - f))
 _BY_NAME = {p.name: p for p in ALL_CPATTERNS}
-_SPEC_INDEX = {p: i for i, p in enumerate(ALL_CPATTERNS)}
 
 
 def parse_cpattern(text: str | CPattern) -> CPattern:
@@ -240,7 +239,7 @@ def rank_cpatterns(rates: Mapping[CPattern | str, float | None]) -> list[tuple[C
     """Group the 12 C-patterns into ranks by PT success rate, highest first.
 
     Equal rates share a rank; patterns whose rate is ``None``, NaN or missing from ``rates``
-    form the last rank together. Within a rank patterns keep the SPEC order.
+    form the last rank together. Within a rank patterns keep the fixed order.
 
     :param rates: C-pattern (or label) -> success rate (any unit, e.g. %)
     """

@@ -4,7 +4,7 @@ The tuning score cannot be the reward (the reward is what the trials change), so
 is judged on the task itself: each case tosses the box once with the model's greedy action
 and scores where it comes to rest,
 
-* ``f1`` (SPEC section 4): 1 at the slot centre, 0 at one slot spacing or farther, linear
+* ``f1`` (docs/design.md, section 4): 1 at the slot centre, 0 at one slot spacing or farther, linear
   between; 0 when the box ends below the placement surface (it fell off the shelf);
 * ``in_slot``: the box rests upright inside its slot (landing success);
 * ``released``: release success (the box left the gripper and travelled forward).
