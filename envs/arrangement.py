@@ -1,9 +1,9 @@
 """The Task Determinator's simulations: the 48-environment set and the 12 + 8 arrangement run.
 
-Evaluation set (docs/design.md, section 4): 4 environments per C-pattern, 48 in all. Environment ``j``
-of C-pattern ``i`` (the fixed order of the 12) is drawn from ``numpy.random.default_rng([seed, i, j])``
-with :data:`EVAL_SEED` by default: a full 4 x 5 occupancy from
-:func:`~sb3_toss.patterns.scene_for_pattern` (target slot with the pattern's walls, its
+Evaluation set (docs/design.md, section 4): 4 environments per C-pattern, 48 in all.
+Environment ``j`` of C-pattern ``i`` (the fixed order of the 12) is drawn from
+``numpy.random.default_rng([seed, i, j])`` with :data:`EVAL_SEED` by default: a full 4 x 5
+occupancy from :func:`~sb3_toss.patterns.scene_for_pattern` (target slot with the pattern's walls, its
 neighbours boxed as the pattern says, every other slot filled with probability
 :data:`EVAL_FILL`), then a grasp state from
 :func:`~sb3_toss.envs.toss_env.draw_grasp`. A draw identical to an earlier one of the same
@@ -13,9 +13,9 @@ uses its own grasp; seed ``s > 0`` draws another grasp from ``default_rng([seed,
 Each (environment, mode, seed) is simulated once; every policy pattern is then scored from
 those outcomes (:func:`~sb3_toss.determinator.score_policy_patterns`).
 
-Arrangement run (docs/design.md, section 5): 12 boxes preplaced in random slots, the other 8 placed one
-at a time into a free slot chosen at random among those perception reports free; the
-C-pattern of that slot (from perception) decides PP or PT by the policy pattern. A placement
+Arrangement run (docs/design.md, section 5): 12 boxes preplaced in random slots, the other 8
+placed one at a time into a free slot chosen at random among those perception reports free;
+the C-pattern of that slot (from perception) decides PP or PT by the policy pattern. A placement
 succeeds when the box rests upright inside its slot. As in the paper, failures are repaired
 before the next placement (every box back in its slot) and repair time is not counted.
 """

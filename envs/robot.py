@@ -119,11 +119,6 @@ class Robot:
         """Whether (``body``, ``link``) is one of the two fingers."""
         return body == self.body and link in self.finger_links
 
-    def _finger_collisions(self, box: int, on: bool) -> None:
-        # While held, the constraint stands in for the pads' friction.
-        for link in self.finger_links:
-            self.sim.set_collision(self.body, link, box, -1, on)
-
     # -- configurations -----------------------------------------------------------
     def aim(self, target_xy: np.ndarray) -> float:
         """Joint 1 angle that puts the swing plane of joints 2-4 through ``target_xy``."""
@@ -160,29 +155,11 @@ class Robot:
         position, for a stand-in that need not follow once the box is away."""
         raise NotImplementedError
 
-    def drive_fingers(self, half_width: float) -> None:
-        hw = float(np.clip(half_width, 0.0, GRIPPER_STROKE / 2))
-        self.sim.drive_joints(
-            self.body,
-            self.finger_links,
-            (hw, hw),
-            (0.0, 0.0),
-            (GRIP_FORCE_MAX,) * 2,
-            position_gain=0.2,
-        )
-
     def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose of the grasp point (the pads' centre)."""
         raise NotImplementedError
 
     # -- grasp ----------------------------------------------------------------------
-    def _create_grasp_constraint(self, box: int, link: int) -> None:
-        # On the heavy gripper housing, not the massless grasp-point link: a constraint on a
-        # near-zero-mass link makes the multibody solver unstable.
-        self.grasp_constraint = self.sim.create_fixed_constraint(
-            self.body, link, box, (0.0, 0.0, GRASP_DEPTH - GRIPPER_COM_Z)
-        )
-
     def prepare_grasp(self, box: int) -> None:
         """Create the (inactive) grasp constraint on ``box``; do it before saving the world
         state, since a restored state must contain the same constraints."""
@@ -197,16 +174,12 @@ class Robot:
         gp, go = self.grasp_pose()
         self.sim.set_pose(box, *self.sim.multiply(gp, go, *box_in_grasp))
         self.sim.set_constraint(self.grasp_constraint, force, pos, orn)
-        self._finger_collisions(box, False)
         self.held = box
 
     def release(self) -> None:
-        """Open the gripper: the constraint lets go and the fingers move apart."""
+        """Open the gripper: the constraint lets go (subclasses move the fingers apart)."""
         if self.grasp_constraint is not None:
             self.sim.set_constraint(self.grasp_constraint, 0.0)
-        if self.held is not None:
-            self._finger_collisions(self.held, True)
-        self.drive_fingers(GRIPPER_STROKE / 2)
         self.held = None
 
 
@@ -239,6 +212,30 @@ class Arm(Robot):
         self.drive(q, np.zeros(6))
         self.drive_fingers(finger_half)
 
+    def drive_fingers(self, half_width: float) -> None:
+        hw = float(np.clip(half_width, 0.0, GRIPPER_STROKE / 2))
+        self.sim.drive_joints(
+            self.body,
+            self.finger_links,
+            (hw, hw),
+            (0.0, 0.0),
+            (GRIP_FORCE_MAX,) * 2,
+            position_gain=0.2,
+        )
+
+    def attach(self, box: int, box_in_grasp: tuple[np.ndarray, np.ndarray], force: float) -> None:
+        super().attach(box, box_in_grasp, force)
+        for link in self.finger_links:
+            # While held, the constraint stands in for the pads' friction.
+            self.sim.set_collision(self.body, link, box, -1, False)
+
+    def release(self) -> None:
+        if self.held is not None:
+            for link in self.finger_links:
+                self.sim.set_collision(self.body, link, self.held, -1, True)
+        super().release()
+        self.drive_fingers(GRIPPER_STROKE / 2)
+
     def drive(self, q: np.ndarray, qd: np.ndarray) -> None:
         """One trajectory sample to the joint motors (torque-limited as the UR5e)."""
         self.sim.drive_joints(self.body, ARM_JOINTS, q, qd, JOINT_EFFORT)
@@ -263,7 +260,11 @@ class Arm(Robot):
         return self.sim.link_pose(self.body, GRASP_LINK)
 
     def prepare_grasp(self, box: int) -> None:
-        self._create_grasp_constraint(box, GRIPPER_LINK)
+        # On the heavy gripper housing, not the massless grasp-point link: a constraint on a
+        # near-zero-mass link makes the multibody solver unstable.
+        self.grasp_constraint = self.sim.create_fixed_constraint(
+            self.body, GRIPPER_LINK, box, (0.0, 0.0, GRASP_DEPTH - GRIPPER_COM_Z)
+        )
 
 
 class Hand(Robot):
@@ -411,7 +412,9 @@ class Hand(Robot):
         self._finger_half = finger_half
         self._q_rest = q
         rest = self._kinematics(np.vstack([q, q]), np.zeros((2, 6)))
-        self.sim.set_drive_state(self._drive(self.palm, 0, rest, 0.0, PALM_CENTER_Z), 0)
+        _, _, row = self._drive(self.palm, 0, rest, 0.0, PALM_CENTER_Z)
+        self.sim.set_pose(self.palm, row[0:3], row[3:7])
+        self.sim.set_velocity(self.palm, row[7:10], row[10:13])
 
     def follow(self, profile: SwingProfile, times: np.ndarray) -> Advance:
         """Plan the housing (and, after :meth:`release`, the fingers); see
@@ -493,17 +496,11 @@ class Hand(Robot):
         self.grasp_constraint = self.sim.create_fixed_constraint(
             self.palm, -1, box, (0.0, 0.0, GRASP_DEPTH - PALM_CENTER_Z)
         )
+        # Changing a collision filter between rigid bodies breaks the world's saved state,
+        # so the fingers never touch the box in the hand and the world hands a released
+        # box's flight to a twin that they do touch.
         for finger in self.fingers:
             self.sim.set_collision(finger, -1, box, -1, False)
-
-    def _finger_collisions(self, box: int, on: bool) -> None:
-        # Changing a collision filter between rigid bodies breaks the world's saved state,
-        # so the fingers never touch the box in the hand (prepare_grasp) and the world hands
-        # a released box's flight to a twin that they do touch.
-        pass
-
-    def drive_fingers(self, half_width: float) -> None:
-        """The fingers follow their plan (see :meth:`release`); nothing to command."""
 
 
 def swing(q_start: np.ndarray, q_release: np.ndarray) -> SwingProfile:

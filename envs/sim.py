@@ -217,16 +217,6 @@ class Sim:
         pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
         pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
-    def set_drive_state(self, drive: tuple[int, int, list[float]], step: int) -> None:
-        """Set a driven body's base pose and velocity for ``step`` (see :meth:`step_driven`)."""
-        body, first, rows = drive
-        i = 13 * (step - first)
-        c = self.client
-        pb.resetBasePositionAndOrientation(
-            body, rows[i : i + 3], rows[i + 3 : i + 7], physicsClientId=c
-        )
-        pb.resetBaseVelocity(body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c)
-
     def step_driven(
         self, drives: Sequence[tuple[int, int, list[float]]], step: int, n: int = 1
     ) -> None:

@@ -41,9 +41,9 @@ def f1_accuracy(distance: float, spacing: float) -> float:
 def f2_efficiency(t: float, t_all_pp: float, t_all_pt: float) -> float:
     """Efficiency ``(T_allPP - T) / (T_allPP - T_allPT)`` clipped to [0, 1].
 
-    1 is as fast as all-PT, 0 as slow as all-PP (our reading of the paper, docs/design.md). When the two
-    ends coincide there is nothing to gain: 1.0 if ``t <= t_all_pt`` (no slower than the
-    common time), else 0.0.
+    1 is as fast as all-PT, 0 as slow as all-PP (our reading of the paper, docs/design.md).
+    When the two ends coincide there is nothing to gain: 1.0 if ``t <= t_all_pt`` (no slower
+    than the common time), else 0.0.
 
     :param t: task completion time (s)
     :param t_all_pp: completion time with PP everywhere (s)

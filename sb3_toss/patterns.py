@@ -70,7 +70,8 @@ def _cp(f: int, m: int) -> CPattern:
     return CPattern(f + m, f, m)
 
 
-# The fixed order of the 12 (docs/design.md, section 3): by number of fixed surfaces, then of movable ones.
+# The fixed order of the 12 (docs/design.md, section 3): by number of fixed surfaces, then
+# of movable ones.
 ALL_CPATTERNS: tuple[CPattern, ...] = tuple(_cp(f, m) for f in (1, 2, 3) for m in range(6 - f))
 _BY_NAME = {p.name: p for p in ALL_CPATTERNS}
 

@@ -197,11 +197,9 @@ class BranchingDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
 
-        q_net, q_net_target = self.q_net, self.q_net_target
-        offsets = q_net.offsets
-        # Stored actions are absolute (they include MultiDiscrete.start); columns are not.
-        column_shift = offsets - q_net.action_start
-        mean_target = self.td_target == "mean"
+        branch_loss = (
+            self._sequential_loss if self.q_net.head == "sequential" else self._branching_loss
+        )
         # Walking the module tree for parameters() costs ~0.1 ms, so do it once per call,
         # not once per gradient step.
         parameters = list(self.policy.parameters())
@@ -210,35 +208,7 @@ class BranchingDQN(DQN):
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-            if q_net.head == "sequential":
-                loss = self._sequential_loss(replay_data, discounts)
-                losses.append(loss.detach())
-                self.policy.optimizer.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
-                self.policy.optimizer.step()
-                continue
-
-            with th.no_grad():
-                # Double Q-learning per branch: the online net picks, the target net evaluates.
-                next_columns = (
-                    q_net.greedy_indices(q_net.q_values_flat(replay_data.next_observations))
-                    + offsets
-                )
-                next_q_values = q_net_target.q_values_flat(replay_data.next_observations).gather(
-                    1, next_columns
-                )
-                if mean_target:
-                    next_q_values = next_q_values.mean(dim=1, keepdim=True)
-                target_q_values = (
-                    replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
-                )
-
-            current_q_values = q_net.q_values_flat(replay_data.observations).gather(
-                1, replay_data.actions.long() + column_shift
-            )
-            # Mean over batch and branches: each branch's Huber loss weighs the same.
-            loss = F.smooth_l1_loss(current_q_values, target_q_values.expand_as(current_q_values))
+            loss = branch_loss(replay_data, discounts)
             losses.append(loss.detach())
 
             self.policy.optimizer.zero_grad()
@@ -251,6 +221,29 @@ class BranchingDQN(DQN):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
             self.logger.record("train/loss", th.stack(losses).mean().item())
+
+    def _branching_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
+        """Huber loss of branching heads, averaged over batch and branches, against the BDQ
+        mean target or per-branch targets, with double Q-learning per branch."""
+        q_net, q_net_target = self.q_net, self.q_net_target
+        offsets = q_net.offsets
+        with th.no_grad():
+            # Double Q-learning per branch: the online net picks, the target net evaluates.
+            next_columns = (
+                q_net.greedy_indices(q_net.q_values_flat(data.next_observations)) + offsets
+            )
+            next_q_values = q_net_target.q_values_flat(data.next_observations).gather(
+                1, next_columns
+            )
+            if self.td_target == "mean":
+                next_q_values = next_q_values.mean(dim=1, keepdim=True)
+            target_q_values = data.rewards + (1 - data.dones) * discounts * next_q_values
+
+        # Stored actions are absolute (they include MultiDiscrete.start); columns are not.
+        columns = data.actions.long() + (offsets - q_net.action_start)
+        current_q_values = q_net.q_values_flat(data.observations).gather(1, columns)
+        # Mean over batch and branches: each branch's Huber loss weighs the same.
+        return F.smooth_l1_loss(current_q_values, target_q_values.expand_as(current_q_values))
 
     def _sequential_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
         """Huber loss of sequential heads (Metz et al. 2017): head ``d`` at the stored

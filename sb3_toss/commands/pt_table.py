@@ -28,16 +28,16 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_arm_option(p, "tosses (placements always use the full arm)")
-
-
-def add_arm_option(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument(
-        "--arm",
-        choices=("hand", "full"),
-        default="hand",
-        help=f"robot of the {what}: the fast hand-only toss (default) or the full arm",
+    add_arm_option(
+        p,
+        "robot of the tosses: the fast hand alone (default) or the full arm; placements "
+        "always use the full arm",
     )
+
+
+def add_arm_option(p: argparse.ArgumentParser, help: str, default: str | None = "hand") -> None:
+    """``--arm hand|full``: the robot that tosses (see ``World(arm=...)``)."""
+    p.add_argument("--arm", choices=("hand", "full"), default=default, help=help)
 
 
 def model_paths(args: argparse.Namespace, default_object: str = "O1") -> dict[str, str]:

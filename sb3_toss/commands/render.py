@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .pt_table import add_arm_option
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("render", help="write a GIF of one toss (learned or random)")
@@ -14,11 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fps", type=int, default=20, help="frames per second of simulated time")
     p.add_argument("--out", default="toss.gif", help="output GIF")
-    p.add_argument(
-        "--arm",
-        choices=("full", "hand"),
-        default="full",
-        help="the full arm (default, to watch) or the fast toss's hand alone",
+    add_arm_option(
+        p, "robot to watch: the full arm (default) or the fast toss's hand alone", "full"
     )
     p.set_defaults(run=run)
 

@@ -7,6 +7,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from .pt_table import add_arm_option
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -39,11 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="the paper's 4-value observation with one fixed target slot",
     )
-    p.add_argument(
-        "--arm",
-        choices=("hand", "full"),
-        default=None,
-        help="robot of the toss: the fast hand-only toss (default) or the full arm",
+    add_arm_option(
+        p, "robot of the toss: the fast hand alone (default) or the full arm", default=None
     )
     p.add_argument(
         "--config",
