@@ -3,9 +3,9 @@
 Evaluation set (docs/design.md, section 4): 4 environments per C-pattern, 48 in all.
 Environment ``j`` of C-pattern ``i`` (the fixed order of the 12) is drawn from
 ``numpy.random.default_rng([seed, i, j])`` with :data:`EVAL_SEED` by default: a full 4 x 5
-occupancy from :func:`~sb3_toss.patterns.scene_for_pattern` (target slot with the pattern's walls, its
-neighbours boxed as the pattern says, every other slot filled with probability
-:data:`EVAL_FILL`), then a grasp state from
+occupancy from :func:`~sb3_toss.patterns.scene_for_pattern` (target slot with the
+pattern's walls, its neighbours boxed as the pattern says, every other slot filled with
+probability :data:`EVAL_FILL`), then a grasp state from
 :func:`~sb3_toss.envs.toss_env.draw_grasp`. A draw identical to an earlier one of the same
 pattern is redrawn (the paper excludes similar configurations). Seed 0 of an environment
 uses its own grasp; seed ``s > 0`` draws another grasp from ``default_rng([seed, i, j, s])``.
