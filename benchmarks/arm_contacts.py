@@ -77,7 +77,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.tosses < 1:
         parser.error(f"--tosses {args.tosses}: must be at least 1")
-    get_object(args.object)
+    try:
+        get_object(args.object)  # a bad name fails here, before anything runs
+    except ValueError as exc:
+        parser.error(str(exc))
 
     steps, where = census(args.object, args.tosses, args.seed)
     print(f"Full-arm contacts over {args.tosses} random tosses of {args.object}, seed {args.seed}")

@@ -137,7 +137,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.tosses < 1:
         parser.error(f"--tosses {args.tosses}: must be at least 1")
-    get_object(args.object)  # a bad name fails here, before anything runs
+    try:
+        get_object(args.object)  # a bad name fails here, before anything runs
+    except ValueError as exc:
+        parser.error(str(exc))
 
     pinned = pin_to_one_core() if args.pin else "one process, one thread"
     env = env_run(args.object, args.tosses, args.warmup, args.seed, arm="hand")

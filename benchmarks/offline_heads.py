@@ -28,6 +28,8 @@ from stable_baselines3.common.utils import polyak_update
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
+from sb3_toss.objects import get_object
+from sb3_toss.patterns import parse_cpattern
 
 # "critic" is not a BranchingDQN: Q(s, a) with the action as input, maximised over sampled
 # actions (as QT-Opt does), the yardstick the heads are measured against.
@@ -47,11 +49,28 @@ def make_env(args: argparse.Namespace) -> gym.Env:
     return gym.make("sb3_toss/Toss-v0", **kwargs)
 
 
+def setting(args: argparse.Namespace) -> str:
+    """What a logged data set was tossed with; another setting's data is not reused."""
+    state = "paper state" if args.paper_state else "target-conditioned"
+    return f"{args.object}, {args.cpattern}, {state}, data seed {args.data_seed}"
+
+
 def log_tosses(args: argparse.Namespace) -> dict[str, np.ndarray]:
     """Random tosses (observation, action, reward, in slot), logged or read back."""
     path = Path(args.data)
     if path.exists():
-        data = dict(np.load(path))
+        try:
+            with np.load(path) as stored:
+                data = {k: stored[k] for k in stored.files}
+            logged = str(data.pop("setting"))
+        except (OSError, ValueError, KeyError) as exc:
+            raise ValueError(
+                f"--data {path}: not a data set this benchmark wrote ({exc})"
+            ) from None
+        if logged != setting(args):
+            raise ValueError(
+                f"--data {path}: logged for {logged}, not {setting(args)}; give another --data"
+            )
         if len(data["reward"]) >= args.tosses:
             return {k: v[: args.tosses] for k, v in data.items()}
     env = make_env(args)
@@ -76,7 +95,7 @@ def log_tosses(args: argparse.Namespace) -> dict[str, np.ndarray]:
         "in_slot": np.asarray(in_slot, bool),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **data)
+    np.savez(path, setting=np.array(setting(args)), **data)
     return data
 
 
@@ -199,7 +218,12 @@ def main() -> None:
 
     th.set_num_threads(1)  # small networks; and two of these may share a machine's cores
     t0 = time.perf_counter()
-    data = log_tosses(args)
+    try:
+        get_object(args.object)
+        parse_cpattern(args.cpattern)
+        data = log_tosses(args)
+    except ValueError as exc:
+        parser.error(str(exc))
     print(
         f"{len(data['reward'])} random tosses of {args.object}, {args.cpattern}, "
         f"{'paper state' if args.paper_state else 'target-conditioned'}: in slot "

@@ -121,7 +121,10 @@ def main() -> None:
         parser.error(f"--seed {args.seed}: must be at least 0")
     if args.hand_mass is not None and not args.hand_mass > 0:
         parser.error(f"--hand-mass {args.hand_mass}: must be positive")
-    get_object(args.object)  # a bad name fails here, before anything runs
+    try:
+        get_object(args.object)  # a bad name fails here, before anything runs
+    except ValueError as exc:
+        parser.error(str(exc))
 
     hand, t_hand = run("hand", args.object, args.tosses, args.seed, args.hand_mass)
     full, t_full = run("full", args.object, args.tosses, args.seed)
