@@ -93,6 +93,13 @@ class GraspState:
     width: float
 
 
+def plane_distance(target_xy: np.ndarray, base_xy: np.ndarray) -> float:
+    """How far ``target_xy`` lies along the swing plane aimed at it, from the plane's point
+    nearest the base axis (the plane passes :data:`SWING_PLANE_OFFSET` beside that axis)."""
+    r = float(np.hypot(*(np.asarray(target_xy, dtype=float) - np.asarray(base_xy, dtype=float))))
+    return math.sqrt(max(r * r - SWING_PLANE_OFFSET**2, 0.0))
+
+
 class Robot:
     """What the full arm and the hand alone share: the arm's geometry (aiming, the swing
     plane, tool-down configurations) and the friction-limited grasp.

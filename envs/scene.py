@@ -21,6 +21,7 @@ ROWS, COLS = 4, 5
 SLOT_CLEARANCE = 0.006
 CONTAINER_NEAR_EDGE = 0.28  # inner edge of the container nearest the arm, along x
 PICK_STATION = (0.0, -0.45)
+ARM_BASE_XY = (0.0, 0.0)  # the arm stands on the pedestal at the origin
 PARK_ORIGIN = (-3.0, -3.0)
 ARM_MODELS = ("full", "hand")
 
@@ -120,7 +121,7 @@ class World:
         self.pedestal = static(
             (0.09, 0.09, PEDESTAL_HEIGHT / 2), (0.0, 0.0, PEDESTAL_HEIGHT / 2), rgba=WALL_COLOR
         )
-        base = (0.0, 0.0, PEDESTAL_HEIGHT)
+        base = (*ARM_BASE_XY, PEDESTAL_HEIGHT)
         self.arm: Robot = (
             Arm(s, base)
             if arm == "full"

@@ -14,6 +14,7 @@ from sb3_toss.objects import BoxObject, custom_object, get_object
 from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpattern, side_kinds
 from sb3_toss.reward import RewardConfig, reward_terms
 
+from .relabel import TossRelabeller
 from .robot import GraspState
 from .scene import Grid, World
 from .toss import execute_toss
@@ -221,6 +222,17 @@ class TossEnv(gym.Env):
     def task(self) -> tuple[tuple[int, int], np.ndarray, GraspState]:
         """The next toss's target slot, grid occupancy and grasp state."""
         return self._slot, self._occupancy.copy(), self._grasp
+
+    def relabeller(self) -> TossRelabeller:
+        """What :class:`~sb3_toss.envs.relabel.RelabelReplayBuffer` needs to aim this env's
+        logged tosses at other slots (target-conditioned observation, eq. 2 reward only)."""
+        if self.paper_state:
+            raise ValueError("relabelling needs the target in the observation: paper_state=False")
+        if self.reward_config.mode != "main":
+            raise ValueError(
+                f"relabelling recomputes eq. 2 only, not the {self.reward_config.mode!r} reward"
+            )
+        return TossRelabeller(self.obj, self.reward_config)
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(

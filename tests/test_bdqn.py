@@ -120,6 +120,8 @@ def assert_valid_actions(actions: np.ndarray, space: spaces.MultiDiscrete) -> No
         {"policy_kwargs": {"head": "sequential"}},
         {"policy_kwargs": {"head": "sequential", "head_arch": [16]}, "n_steps": 3},
         {"policy_kwargs": {"head": "sequential", "prefix_code": "value"}},
+        {"policy_kwargs": {"head": "critic", "candidates": 64}},
+        {"policy_kwargs": {"head": "critic", "sweeps": 0}, "n_steps": 3, "gamma": 0.0},
     ],
 )
 def test_run(kwargs):
@@ -421,7 +423,7 @@ def test_save_load(tmp_path):
     np.testing.assert_array_equal(no_env.predict(obs, deterministic=True)[0], before)
 
 
-@pytest.mark.parametrize("head", ["branching", "sequential"])
+@pytest.mark.parametrize("head", ["branching", "sequential", "critic"])
 def test_load_in_fresh_process(tmp_path, head):
     model = small_model(policy_kwargs={"head": head})
     model.learn(200)
@@ -608,6 +610,42 @@ def test_sequential_heads_learn_coupled_factors_that_branching_heads_miss():
     # sequential 100%, branching 11%.
     assert _coupled_success("sequential") >= 0.9
     assert _coupled_success("branching") < 0.5
+
+
+def test_critic_learns_coupled_factors():
+    # Measured at seed 0: 100%.
+    assert _coupled_success("critic") >= 0.9
+
+
+def test_critic_greedy_is_a_coordinate_maximum_of_its_values():
+    model = small_model(policy_kwargs={"head": "critic", "candidates": 8, "sweeps": 3})
+    model.learn(300)
+    q_net = model.q_net
+    obs = th.as_tensor(fixed_obs())
+    with th.no_grad():
+        greedy = q_net.critic_greedy(obs)
+        values = q_net.q_values_flat(obs)
+        # Per factor, the greedy bin is the best of that factor's bins, the others held.
+        np.testing.assert_array_equal(q_net.greedy_indices(values).numpy(), greedy.numpy())
+        best = q_net.critic_values(obs, greedy)
+        column = greedy + q_net.offsets
+        np.testing.assert_allclose(values.gather(1, column).numpy(), best[:, None].expand(-1, 3))
+        # Every sampled start is worth no more than the greedy action.
+        starts = q_net.start_actions
+        for row in range(len(obs)):
+            q_starts = q_net.critic_values(obs[row : row + 1].expand(len(starts), -1), starts)
+            assert float(q_starts.max()) <= float(best[row]) + 1e-6
+    assert q_net.heads.out_features == 1
+    assert model.q_net.torso[0].in_features == q_net.features_dim + len(SMALL_NVEC)
+
+
+def test_critic_options_are_checked():
+    with pytest.raises(ValueError, match="candidates=0"):
+        small_model(policy_kwargs={"head": "critic", "candidates": 0})
+    with pytest.raises(ValueError, match="dueling aggregation needs head='branching'"):
+        small_model(policy_kwargs={"head": "critic", "dueling": True})
+    with pytest.raises(ValueError, match="target_candidates=0"):
+        small_model(policy_kwargs={"head": "critic"}, target_candidates=0)
 
 
 def test_sequential_greedy_decoding_is_the_teacher_forced_argmax():

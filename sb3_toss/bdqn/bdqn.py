@@ -86,6 +86,10 @@ class BranchingDQN(DQN):
     :param branch_exploration: ``"joint"``: with probability epsilon the whole action is
         random (eq. 1 of Kiyokawa et al.); ``"independent"``: every branch is replaced by a
         random sub-action with probability epsilon on its own.
+    :param target_candidates: With ``policy_kwargs={"head": "critic"}``: how many sampled
+        starts the greedy search of the TD target's next action tries (fewer than the
+        policy's, as it runs on every minibatch)
+    :param target_sweeps: Rounds of coordinate ascent of that search
     :param stats_window_size: Window size for the rollout logging, specifying the number of
         episodes to average the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -128,6 +132,8 @@ class BranchingDQN(DQN):
         max_grad_norm: float = 10,
         td_target: str = "mean",
         branch_exploration: str = "joint",
+        target_candidates: int = 32,
+        target_sweeps: int = 1,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -188,6 +194,13 @@ class BranchingDQN(DQN):
         self.exploration_rate = 0.0
         self.td_target = td_target
         self.branch_exploration = branch_exploration
+        if int(target_candidates) < 1 or int(target_sweeps) < 0:
+            raise ValueError(
+                f"target_candidates={target_candidates}, target_sweeps={target_sweeps}: "
+                "need target_candidates >= 1, target_sweeps >= 0"
+            )
+        self.target_candidates = int(target_candidates)
+        self.target_sweeps = int(target_sweeps)
 
         if _init_setup_model:
             self._setup_model()
@@ -197,9 +210,11 @@ class BranchingDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
 
-        branch_loss = (
-            self._sequential_loss if self.q_net.head == "sequential" else self._branching_loss
-        )
+        branch_loss = {
+            "branching": self._branching_loss,
+            "sequential": self._sequential_loss,
+            "critic": self._critic_loss,
+        }[self.q_net.head]
         # Walking the module tree for parameters() costs ~0.1 ms, so do it once per call,
         # not once per gradient step.
         parameters = list(self.policy.parameters())
@@ -268,6 +283,24 @@ class BranchingDQN(DQN):
             ]
             targets = th.cat([th.stack(inner, dim=1), target_last], dim=1) if inner else target_last
         return F.smooth_l1_loss(here.gather(1, indices + offsets), targets)
+
+    def _critic_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
+        """Huber loss of the action-in critic against the double-Q TD target: the online
+        critic's greedy search (from ``target_candidates`` starts) picks the next action,
+        the target critic evaluates it."""
+        q_net = self.q_net
+        with th.no_grad():
+            next_q = 0.0
+            if th.any(data.dones < 1) and (not isinstance(discounts, float) or discounts > 0):
+                next_actions = q_net.critic_greedy(
+                    data.next_observations, self.target_candidates, self.target_sweeps
+                )
+                next_q = self.q_net_target.critic_values(data.next_observations, next_actions)
+                next_q = next_q.unsqueeze(1)
+            target_q_values = data.rewards + (1 - data.dones) * discounts * next_q
+        indices = data.actions.long() - q_net.action_start
+        current = q_net.critic_values(data.observations, indices).unsqueeze(1)
+        return F.smooth_l1_loss(current, target_q_values)
 
     def predict(
         self,

@@ -15,8 +15,9 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
-#: Q-head architectures: one independent head per factor, or heads that see earlier choices
-HEADS = ("branching", "sequential")
+#: Q-head architectures: one independent head per factor, heads that see earlier choices, or
+#: one Q(s, a) that takes the whole action as input
+HEADS = ("branching", "sequential", "critic")
 PREFIX_CODES = ("onehot", "value")
 
 
@@ -84,11 +85,19 @@ class BranchingQNetwork(BasePolicy):
         ``"sequential"``: head ``d`` also sees one-hot codes of the bins chosen for factors
         ``< d`` and is a small MLP, so the factors' values can depend on each other (Metz et
         al., "Discrete Sequential Prediction of Continuous Actions for Deep RL", 2017,
-        https://arxiv.org/abs/1705.05035); greedy actions are decoded factor by factor
+        https://arxiv.org/abs/1705.05035); greedy actions are decoded factor by factor;
+        ``"critic"``: one value ``Q(s, a)`` from an MLP that takes the features and the whole
+        action (every bin scaled to [-1, 1]) as input, maximised as QT-Opt does by search
+        rather than by a closed-form argmax: the best of ``candidates`` fixed sampled actions,
+        then ``sweeps`` rounds of coordinate ascent (every bin of one factor tried, the others
+        held). Its per-factor values are those of the greedy action with that one factor
+        changed, so their per-factor argmax is the greedy action once the ascent has converged
     :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
     :param prefix_code: How a sequential head sees an earlier choice: ``"onehot"`` (one
         input per bin) or ``"value"`` (one input per factor, the bin scaled to [-1, 1], so
         that neighbouring bins, such as neighbouring joint angles, look alike)
+    :param candidates: Sampled actions the critic's greedy search starts from
+    :param sweeps: Rounds of coordinate ascent after the sampled start
     """
 
     action_space: spaces.MultiDiscrete
@@ -106,15 +115,21 @@ class BranchingQNetwork(BasePolicy):
         head: str = "branching",
         head_arch: list[int] | None = None,
         prefix_code: str = "onehot",
+        candidates: int = 2048,
+        sweeps: int = 2,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if int(candidates) < 1 or int(sweeps) < 0:
+            raise ValueError(
+                f"candidates={candidates}, sweeps={sweeps}: need candidates >= 1, sweeps >= 0"
+            )
         if prefix_code not in PREFIX_CODES:
             raise ValueError(
                 f"prefix_code={prefix_code!r}: expected one of {', '.join(map(repr, PREFIX_CODES))}"
             )
         if head not in HEADS:
             raise ValueError(f"head={head!r}: expected one of {', '.join(map(repr, HEADS))}")
-        if head == "sequential" and dueling:
+        if head != "branching" and dueling:
             raise ValueError("dueling aggregation needs head='branching'")
         super().__init__(
             observation_space,
@@ -133,6 +148,8 @@ class BranchingQNetwork(BasePolicy):
         self.head = head
         self.head_arch = list(head_arch) if head_arch is not None else [128]
         self.prefix_code = prefix_code
+        self.candidates = int(candidates)
+        self.sweeps = int(sweeps)
 
         nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
         self.n_branches = len(nvec)
@@ -142,10 +159,14 @@ class BranchingQNetwork(BasePolicy):
         # Inputs a sequential head gets for the choices before it.
         code_width = offsets if prefix_code == "onehot" else np.arange(len(nvec))
 
-        self.torso = nn.Sequential(*create_mlp(self.features_dim, -1, net_arch, activation_fn))
-        last_dim = net_arch[-1] if len(net_arch) > 0 else self.features_dim
+        # The critic's torso sees the action too: one input per factor.
+        torso_in = self.features_dim + (len(nvec) if head == "critic" else 0)
+        self.torso = nn.Sequential(*create_mlp(torso_in, -1, net_arch, activation_fn))
+        last_dim = net_arch[-1] if len(net_arch) > 0 else torso_in
         self.latent_dim = last_dim
-        if head == "branching":
+        if head == "critic":
+            self.heads = nn.Linear(last_dim, 1)
+        elif head == "branching":
             self.heads: nn.Module = nn.Linear(last_dim, n_outputs)
         else:
             self.heads = nn.ModuleList(
@@ -180,6 +201,14 @@ class BranchingQNetwork(BasePolicy):
         for d, (offset, n) in enumerate(zip(offsets, nvec, strict=True)):
             pad_index[d, :n] = np.arange(offset, offset + n)
         self.register_buffer("pad_index", th.as_tensor(pad_index.reshape(-1)), persistent=False)
+        if head == "critic":
+            # A fixed draw, so that the greedy action is a function of the weights alone
+            # (identical after save/load, whatever the global seed).
+            gen = th.Generator().manual_seed(0)
+            start = th.stack(
+                [th.randint(int(n), (self.candidates,), generator=gen) for n in nvec], dim=1
+            )
+            self.register_buffer("start_actions", start, persistent=False)
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:
         """The shared torso's output."""
@@ -196,6 +225,9 @@ class BranchingQNetwork(BasePolicy):
         :return: Tensor of shape ``(batch, sum(nvec))``; branch ``d`` occupies columns
             ``offsets[d]:offsets[d] + nvec[d]``.
         """
+        if self.head == "critic":
+            features = self.extract_features(obs, self.features_extractor)
+            return self._coordinate_values(features, self._search(features))[1]
         latent = self.latent(obs)
         if self.head == "sequential":
             return self._decode(latent)
@@ -215,6 +247,63 @@ class BranchingQNetwork(BasePolicy):
             if d + 1 < self.n_branches:
                 inputs = th.cat([inputs, self._code(q.max(dim=1).indices, d, latent)], dim=1)
         return th.cat(parts, dim=1)
+
+    def critic_values(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
+        """
+        The critic's ``Q(s, a)`` for given actions.
+
+        :param obs: Observation
+        :param indices: 0-based bins of every factor, shape ``(batch, n_branches)``
+        :return: Tensor of shape ``(batch,)``
+        """
+        features = self.extract_features(obs, self.features_extractor)
+        return self._critic(features, indices.unsqueeze(1)).squeeze(1)
+
+    def critic_greedy(
+        self, obs: PyTorchObs, candidates: int | None = None, sweeps: int | None = None
+    ) -> th.Tensor:
+        """
+        The critic's greedy action: the best sampled start, improved by coordinate ascent.
+
+        :param obs: Observation
+        :param candidates: How many of the sampled starts to try (default all)
+        :param sweeps: Rounds of coordinate ascent (default the network's)
+        :return: 0-based bins, shape ``(batch, n_branches)``
+        """
+        features = self.extract_features(obs, self.features_extractor)
+        return self._search(features, candidates, sweeps)
+
+    def _critic(self, features: th.Tensor, indices: th.Tensor) -> th.Tensor:
+        """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k)."""
+        code = 2.0 * indices.to(features.dtype) / (self.nvec - 1).clamp(min=1) - 1.0
+        rows = features.unsqueeze(1).expand(-1, indices.shape[1], -1)
+        return self.heads(self.torso(th.cat([rows, code], dim=2))).squeeze(2)
+
+    def _search(
+        self, features: th.Tensor, candidates: int | None = None, sweeps: int | None = None
+    ) -> th.Tensor:
+        batch = features.shape[0]
+        start = self.start_actions[: candidates or self.candidates]
+        q = self._critic(features, start.unsqueeze(0).expand(batch, -1, -1))
+        best = start[q.max(dim=1).indices]
+        for _ in range(self.sweeps if sweeps is None else sweeps):
+            for d in range(self.n_branches):
+                n = int(self.nvec[d])
+                trial = best.unsqueeze(1).repeat(1, n, 1)
+                trial[:, :, d] = th.arange(n, device=best.device)
+                best[:, d] = self._critic(features, trial).max(dim=1).indices
+        return best
+
+    def _coordinate_values(
+        self, features: th.Tensor, best: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Every action that differs from ``best`` in one factor, and its Q, flat."""
+        n_out = int(self.nvec.sum())
+        trial = best.unsqueeze(1).repeat(1, n_out, 1)
+        trial[:, th.arange(n_out), self.branch_index] = th.cat(
+            [th.arange(int(n), device=best.device) for n in self.nvec]
+        )
+        return trial, self._critic(features, trial)
 
     def _code(self, index: th.Tensor, d: int, like: th.Tensor) -> th.Tensor:
         """Factor ``d``'s chosen bins as a sequential head's input."""
@@ -271,6 +360,8 @@ class BranchingQNetwork(BasePolicy):
         return self.pad(self.q_values_flat(obs))
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        if self.head == "critic":
+            return self.critic_greedy(observation) + self.action_start
         return self.greedy_indices(self.q_values_flat(observation)) + self.action_start
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -285,6 +376,8 @@ class BranchingQNetwork(BasePolicy):
                 head=self.head,
                 head_arch=self.head_arch,
                 prefix_code=self.prefix_code,
+                candidates=self.candidates,
+                sweeps=self.sweeps,
             )
         )
         return data
@@ -312,6 +405,8 @@ class BranchingDQNPolicy(BasePolicy):
     :param head: ``"branching"`` or ``"sequential"``, see :class:`BranchingQNetwork`
     :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
     :param prefix_code: ``"onehot"`` or ``"value"``, see :class:`BranchingQNetwork`
+    :param candidates: Sampled starts of the critic's greedy search
+    :param sweeps: Rounds of coordinate ascent of the critic's greedy search
     """
 
     q_net: BranchingQNetwork
@@ -333,6 +428,8 @@ class BranchingDQNPolicy(BasePolicy):
         head: str = "branching",
         head_arch: list[int] | None = None,
         prefix_code: str = "onehot",
+        candidates: int = 2048,
+        sweeps: int = 2,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         super().__init__(
@@ -362,6 +459,8 @@ class BranchingDQNPolicy(BasePolicy):
             "head": head,
             "head_arch": head_arch,
             "prefix_code": prefix_code,
+            "candidates": candidates,
+            "sweeps": sweeps,
         }
 
         self._build(lr_schedule)
@@ -407,6 +506,8 @@ class BranchingDQNPolicy(BasePolicy):
                 head=self.net_args["head"],
                 head_arch=self.net_args["head_arch"],
                 prefix_code=self.net_args["prefix_code"],
+                candidates=self.net_args["candidates"],
+                sweeps=self.net_args["sweeps"],
                 lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
