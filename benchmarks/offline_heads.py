@@ -2,9 +2,8 @@
 Q-heads compared offline: fit each to the same logged random tosses, then toss greedily.
 
 A fast loop for choosing a learner. Random tosses of ``Toss-v0`` are logged once (and reused
-from ``--data``); each learner (a ``BranchingDQN`` with the given head, or ``critic``: a
-Q(s, a) network with the action as input, greedy by the best of 20,000 sampled actions) is
-fitted to them offline, every toss a one-step episode, for ``--updates`` gradient steps; then
+from ``--data``); each learner (a ``BranchingDQN`` with the given head) is fitted to them
+offline, every toss a one-step episode, for ``--updates`` gradient steps; then
 its greedy policy tosses ``--eval`` times in physics, on fresh scenes and grasps. Printed per
 learner: the share of greedy tosses upright in their slot and the mean reward, beside random
 actions.
@@ -31,10 +30,8 @@ from sb3_toss import BranchingDQN
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import parse_cpattern
 
-# "critic" is not a BranchingDQN: Q(s, a) with the action as input, maximised over sampled
-# actions (as QT-Opt does), the yardstick the heads are measured against.
 LEARNERS = {
-    "critic": {},
+    "critic": {"head": "critic"},
     "branching": {"head": "branching"},
     "sequential": {"head": "sequential"},
     "sequential-256": {"head": "sequential", "head_arch": [256, 256]},
@@ -99,52 +96,8 @@ def log_tosses(args: argparse.Namespace) -> dict[str, np.ndarray]:
     return data
 
 
-class SampledCritic:
-    """Q(s, a) on the scaled action, regressed on the reward; greedy by sampling actions."""
-
-    def __init__(self, nvec: np.ndarray, obs_dim: int, seed: int, candidates: int = 20000):
-        th.manual_seed(seed)
-        self.nvec = np.asarray(nvec)
-        self.rng = np.random.default_rng(seed)
-        self.candidates = candidates
-        self.net = th.nn.Sequential(
-            th.nn.Linear(obs_dim + len(nvec), 256),
-            th.nn.ReLU(),
-            th.nn.Linear(256, 256),
-            th.nn.ReLU(),
-            th.nn.Linear(256, 1),
-        )
-
-    def _inputs(self, obs: np.ndarray, actions: np.ndarray) -> th.Tensor:
-        scaled = 2.0 * actions / (self.nvec - 1) - 1.0
-        return th.as_tensor(np.hstack([obs, scaled]), dtype=th.float32)
-
-    def fit(self, data: dict[str, np.ndarray], updates: int, batch: int = 64) -> None:
-        opt = th.optim.Adam(self.net.parameters(), lr=1e-3)
-        x_all = self._inputs(data["obs"], data["action"])
-        y_all = th.as_tensor(data["reward"], dtype=th.float32)[:, None]
-        for _ in range(updates):
-            idx = th.as_tensor(self.rng.integers(len(y_all), size=batch))
-            loss = th.nn.functional.smooth_l1_loss(self.net(x_all[idx]), y_all[idx])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True):
-        actions = self.rng.integers(self.nvec, size=(self.candidates, len(self.nvec)))
-        with th.no_grad():
-            q = self.net(self._inputs(np.repeat(obs[None], len(actions), 0), actions))
-        return actions[int(q.argmax())], None
-
-
 def fit(name: str, data: dict[str, np.ndarray], args: argparse.Namespace, seed: int):
     """The learner, fitted to ``data`` offline."""
-    if name == "critic":
-        env = make_env(args)
-        critic = SampledCritic(env.action_space.nvec, data["obs"].shape[1], seed)
-        env.close()
-        critic.fit(data, args.updates)
-        return critic
     env = make_env(args)
     model = BranchingDQN(
         "MlpPolicy",

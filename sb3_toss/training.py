@@ -55,8 +55,11 @@ class TrainConfig:
     :param learning_starts: tosses before the first gradient step
     :param target_update_interval: tosses between target-network updates
     :param dueling: dueling aggregation of the branch heads
-    :param head: Q-heads, ``"branching"`` (the paper's) or ``"sequential"`` (see
-        :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
+    :param head: Q-heads, ``"branching"`` (the paper's), ``"sequential"`` or ``"critic"``
+        (see :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
+    :param relabel_ratio: share of every main-stage minibatch aimed at another slot in
+        hindsight (:class:`~sb3_toss.envs.relabel.RelabelReplayBuffer`); target-conditioned
+        observation only, 0 turns it off
     :param td_target: ``"mean"`` (BDQ) or ``"independent"``
     :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"``
     :param gradient_steps: gradient steps per toss
@@ -85,6 +88,7 @@ class TrainConfig:
     target_update_interval: int = 500
     dueling: bool = False
     head: str = "branching"
+    relabel_ratio: float = 0.0
     td_target: str = "mean"
     branch_exploration: str = "joint"
     gradient_steps: int = 1
@@ -99,10 +103,19 @@ class TrainConfig:
         object.__setattr__(self, "net_arch", tuple(int(v) for v in self.net_arch))
         if self.arm not in ("hand", "full"):  # the settings of World(arm=...)
             raise ValueError(f"arm={self.arm!r}: expected 'hand' or 'full'")
-        if self.head not in ("branching", "sequential"):
-            raise ValueError(f"head={self.head!r}: expected 'branching' or 'sequential'")
-        if self.head == "sequential" and self.dueling:
+        from sb3_toss.bdqn.policies import HEADS
+
+        if self.head not in HEADS:
+            raise ValueError(f"head={self.head!r}: expected one of {', '.join(map(repr, HEADS))}")
+        if self.head != "branching" and self.dueling:
             raise ValueError("dueling=True needs head='branching'")
+        if not 0.0 <= self.relabel_ratio <= 1.0:
+            raise ValueError(f"relabel_ratio={self.relabel_ratio} must be in [0, 1]")
+        if self.relabel_ratio > 0 and self.paper_state:
+            raise ValueError(
+                f"relabel_ratio={self.relabel_ratio} needs the target in the observation: "
+                "paper_state=False"
+            )
         if isinstance(self.reward, dict):
             object.__setattr__(self, "reward", RewardConfig.from_dict(self.reward))
         for name in (
@@ -220,8 +233,21 @@ def make_vec_env(config: TrainConfig, stage: str, seed_offset: int = 0):
     return vec
 
 
-def build_model(config: TrainConfig, env, tensorboard_log: str | None = None):
+def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, stage: str = "main"):
     from sb3_toss.bdqn import BranchingDQN
+
+    buffer: dict[str, Any] = {}
+    if config.relabel_ratio > 0 and stage == "main":
+        from sb3_toss.envs.relabel import RelabelReplayBuffer
+
+        relabeller = env.env_method("relabeller", indices=[0])[0]
+        buffer = {
+            "replay_buffer_class": RelabelReplayBuffer,
+            "replay_buffer_kwargs": {
+                "relabeller": relabeller,
+                "relabel_ratio": config.relabel_ratio,
+            },
+        }
 
     return BranchingDQN(
         "MlpPolicy",
@@ -247,6 +273,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None):
         tensorboard_log=tensorboard_log,
         seed=config.seed,
         device="cpu",
+        **buffer,
     )
 
 
@@ -367,7 +394,7 @@ def train(
                 done = int(model.num_timesteps)
             else:
                 previous = model
-                model = build_model(config, env, tensorboard_log=tb)
+                model = build_model(config, env, tensorboard_log=tb, stage=stage)
                 if previous is None and stage == "main" and (run_dir / "prior.zip").exists():
                     previous = BranchingDQN.load(run_dir / "prior.zip", device="cpu")
                 if previous is not None:

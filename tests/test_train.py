@@ -46,6 +46,9 @@ def test_config_round_trip(tmp_path):
         ({"arm": "half"}, "arm='half'"),
         ({"head": "deep"}, "head='deep'"),
         ({"head": "sequential", "dueling": True}, "dueling=True needs head='branching'"),
+        ({"head": "critic", "dueling": True}, "dueling=True needs head='branching'"),
+        ({"relabel_ratio": 1.5}, "relabel_ratio=1.5"),
+        ({"relabel_ratio": 0.5, "paper_state": True}, "paper_state=False"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):
@@ -88,6 +91,21 @@ def test_train_sequential_heads_on_the_full_arm(tmp_path):
     loaded = BranchingDQN.load(tmp_path / "model.zip")
     assert loaded.q_net.head == "sequential"
     assert TrainConfig.load(tmp_path / "config.json").arm == "full"
+
+
+def test_train_critic_relabels_the_main_stage_only(tmp_path):
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from sb3_toss.envs.relabel import RelabelReplayBuffer
+
+    config = replace(TINY, head="critic", relabel_ratio=0.5, checkpoint_every=15)
+    model = train(config, tmp_path, progress_bar=False)
+    assert isinstance(model.replay_buffer, RelabelReplayBuffer)
+    assert model.replay_buffer.relabeller.reward_config.mode == "main"
+    assert model.q_net.head == "critic"
+    prior = BranchingDQN.load(tmp_path / "prior.zip")
+    assert prior.replay_buffer_class is ReplayBuffer  # the prior reward is not eq. 2
+    assert TrainConfig.load(tmp_path / "config.json").relabel_ratio == 0.5
 
 
 def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):

@@ -41,6 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="the paper's 4-value observation with one fixed target slot",
     )
+    p.add_argument(
+        "--head",
+        choices=("branching", "sequential", "critic"),
+        default=None,
+        help="Q-heads: the paper's branching heads, sequential heads or the action-in critic",
+    )
     add_arm_option(
         p, "robot of the toss: the fast hand alone (default) or the full arm", default=None
     )
@@ -86,7 +92,10 @@ def _config(args: argparse.Namespace):
                 raise ValueError(f"{flag} {value}: must be {lowest} or more")
             changes[name] = value
     if args.paper_state:
-        changes["paper_state"] = True
+        # No target in the observation, so nothing to aim elsewhere in hindsight.
+        changes.update(paper_state=True, relabel_ratio=0.0)
+    if args.head is not None:
+        changes["head"] = args.head
     if args.arm is not None:
         changes["arm"] = args.arm
     config = replace(config, **changes)

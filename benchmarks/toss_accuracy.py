@@ -1,0 +1,104 @@
+"""
+Toss accuracy of a trained model: the share of greedy tosses upright in their slot.
+
+Target-conditioned models toss ``--per-slot`` times at every slot of the 4 x 5 grid with no
+neighbouring boxes (C1F1M0 inside, C2F2M0 along one wall, C3F3M0 in a corner); printed per
+slot (a 4 x 5 table, row 0 nearest the arm), per row and in all. Models trained with the
+paper's 4-value state toss ``--tosses`` times at their one slot in C1F1M0. Every toss has a
+fresh random grasp; the physics is the training's (``--arm``).
+
+Usage::
+
+    python benchmarks/toss_accuracy.py runs/O1-seed0/model.zip --per-slot 15
+    python benchmarks/toss_accuracy.py runs/O1-paper/model.zip --tosses 300
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
+from sb3_toss import BranchingDQN
+from sb3_toss.patterns import side_kinds
+
+M0 = {0: "C1F1M0", 1: "C2F2M0", 2: "C3F3M0"}  # no neighbours, by walls around the slot
+
+
+def empty_pattern(slot: tuple[int, int]) -> str:
+    """The C-pattern of ``slot`` with no neighbouring boxes."""
+    return M0[side_kinds(np.zeros((4, 5), dtype=bool), *slot).count("wall")]
+
+
+def run_config(model_path: Path) -> dict:
+    """The training config beside the model (object, state, arm), if there is one."""
+    config = model_path.parent / "config.json"
+    return json.loads(config.read_text()) if config.exists() else {}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("model", help="a trained model .zip")
+    parser.add_argument("--per-slot", type=int, default=15, help="tosses per slot")
+    parser.add_argument("--tosses", type=int, default=300, help="tosses (paper state)")
+    parser.add_argument("--object", default=None, help="object (default: the run's)")
+    parser.add_argument("--arm", choices=("hand", "full"), default=None)
+    parser.add_argument("--seed", type=int, default=2024)
+    args = parser.parse_args()
+    if args.per_slot < 1 or args.tosses < 1:
+        parser.error("--per-slot and --tosses must be at least 1")
+    path = Path(args.model)
+    if not path.is_file():
+        parser.error(f"model {path}: no such file")
+    th.set_num_threads(1)
+    config = run_config(path)
+    kwargs = {
+        "paper_state": bool(config.get("paper_state", False)),
+        "arm": args.arm or config.get("arm", "hand"),
+    }
+    if config.get("size_mm") and args.object is None:
+        kwargs["size_mm"] = tuple(config["size_mm"])
+    else:
+        kwargs["object_name"] = args.object or config.get("object_name", "O1")
+    env = gym.make("sb3_toss/Toss-v0", **kwargs).unwrapped
+    model = BranchingDQN.load(path, device="cpu")
+    t0 = time.perf_counter()
+    env.reset(seed=args.seed)
+    if kwargs["paper_state"]:
+        slots = [tuple(env.target_slot)]
+        per_slot = args.tosses
+    else:
+        slots = [(r, c) for r in range(4) for c in range(5)]
+        per_slot = args.per_slot
+    hits = np.zeros((4, 5))
+    tosses = np.zeros((4, 5))
+    for slot in slots:
+        for _ in range(per_slot):
+            obs, _ = env.reset(options={"slot": slot, "cpattern": empty_pattern(slot)})
+            action, _ = model.predict(obs, deterministic=True)
+            info = env.step(action)[4]
+            hits[slot] += bool(info["in_slot"])
+            tosses[slot] += 1
+    env.close()
+    label = kwargs.get("object_name") or "box " + "x".join(f"{v:g}" for v in kwargs["size_mm"])
+    print(f"{path}: {label}, {kwargs['arm']}, {int(tosses.sum())} greedy tosses")
+    if kwargs["paper_state"]:
+        slot = slots[0]
+        print(f"slot {slot} (C1F1M0): {hits[slot] / tosses[slot]:.1%} in slot")
+    else:
+        rate = hits / tosses
+        print("in slot per slot (row 0 nearest the arm):")
+        for r in range(4):
+            print(f"  row {r}: " + " ".join(f"{v:6.1%}" for v in rate[r]))
+        for r in range(4):
+            print(f"row {r}: {hits[r].sum() / tosses[r].sum():.1%}")
+        print(f"all slots: {hits.sum() / tosses.sum():.1%}")
+    print(f"({time.perf_counter() - t0:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
