@@ -27,9 +27,15 @@ from sb3_toss.reward import RewardConfig
 STAGES = ("prior", "main")
 
 
+#: The paper's learner (branching heads, gamma 0.8, no relabelling): ``sb3-toss train
+#: --paper-learner``, or these settings in a config file
+PAPER_LEARNER: dict[str, Any] = {"head": "branching", "gamma": 0.8, "relabel_ratio": 0.0}
+
+
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything a training run depends on (defaults: the paper's protocol).
+    """Everything a training run depends on (defaults: the paper's protocol, with the
+    learner that measures best: the action-in critic, gamma 0; see ``PAPER_LEARNER``).
 
     :param object_name: trained object (``O1``-``O3``, or any catalogue name)
     :param size_mm: custom box (width, depth, height) in mm instead of ``object_name``
@@ -44,7 +50,8 @@ class TrainConfig:
     :param reward: main-stage reward (paper eqs. 2-5); the prior stage uses its thresholds
         with ``mode="prior"``
     :param learning_rate: paper: 0.001
-    :param gamma: paper: 0.8
+    :param gamma: paper: 0.8; default 0: a toss does not change the next grasp or target,
+        so the discounted future adds the same to every action and only costs a search
     :param batch_size: paper: 64
     :param net_arch: paper: two hidden layers of 256
     :param exploration_initial_eps: paper: 0.95
@@ -77,7 +84,7 @@ class TrainConfig:
     arm: str = "hand"
     reward: RewardConfig = field(default_factory=RewardConfig)
     learning_rate: float = 1e-3
-    gamma: float = 0.8
+    gamma: float = 0.0
     batch_size: int = 64
     net_arch: tuple[int, ...] = (256, 256)
     exploration_initial_eps: float = 0.95
@@ -87,7 +94,7 @@ class TrainConfig:
     learning_starts: int = 100
     target_update_interval: int = 500
     dueling: bool = False
-    head: str = "branching"
+    head: str = "critic"
     relabel_ratio: float = 0.0
     td_target: str = "mean"
     branch_exploration: str = "joint"

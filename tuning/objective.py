@@ -6,7 +6,7 @@ Sampled (paper defaults in brackets): ``alpha`` [1], ``beta`` [1] (log-uniform 0
 [0.12] (0.01-0.25 m) and ``d_y_gap`` [0.03] (0.01-0.12 m): ``d_x_h = d_x_l + d_x_gap`` and
 ``d_y_h = d_y_l + d_y_gap``, so every sampled configuration has each low below its high by
 construction. Optionally (``tune_lr_gamma``) ``learning_rate`` [1e-3] (log 1e-4-1e-2) and
-``gamma`` [0.8] (0.5-0.99).
+``gamma`` [0.8] (0-0.99).
 
 The score is the mean ``f1`` of the trained model on the fixed evaluation set of
 :mod:`sb3_toss.tuning.evaluation` (never the reward, which the parameters change). During
@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_toss.reward import RewardConfig
-from sb3_toss.training import TrainConfig
+from sb3_toss.training import PAPER_LEARNER, TrainConfig
 
 from .evaluation import DEFAULT_CASES, DEFAULT_EVAL_SEED, Evaluator
 
@@ -39,7 +39,7 @@ REWARD_SPACE: dict[str, tuple[float, float, bool]] = {
 }
 LR_GAMMA_SPACE: dict[str, tuple[float, float, bool]] = {
     "learning_rate": (1e-4, 1e-2, True),
-    "gamma": (0.5, 0.99, False),
+    "gamma": (0.0, 0.99, False),
 }
 
 
@@ -57,8 +57,7 @@ def paper_params(tune_lr_gamma: bool = False) -> dict[str, float]:
         "d_y_gap": r.d_y_h - r.d_y_l,
     }
     if tune_lr_gamma:
-        base = TrainConfig()
-        params.update(learning_rate=base.learning_rate, gamma=base.gamma)
+        params.update(learning_rate=TrainConfig().learning_rate, gamma=PAPER_LEARNER["gamma"])
     return params
 
 

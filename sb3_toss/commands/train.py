@@ -45,7 +45,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--head",
         choices=("branching", "sequential", "critic"),
         default=None,
-        help="Q-heads: the paper's branching heads, sequential heads or the action-in critic",
+        help="Q-heads: the action-in critic (default), sequential heads or the paper's "
+        "branching heads",
+    )
+    p.add_argument(
+        "--paper-learner",
+        action="store_true",
+        help="the paper's learner exactly: branching heads, gamma 0.8, no relabelling",
     )
     add_arm_option(
         p, "robot of the toss: the fast hand alone (default) or the full arm", default=None
@@ -91,6 +97,10 @@ def _config(args: argparse.Namespace):
                 flag = "--" + name.replace("_", "-")
                 raise ValueError(f"{flag} {value}: must be {lowest} or more")
             changes[name] = value
+    if args.paper_learner:
+        from sb3_toss.training import PAPER_LEARNER
+
+        changes.update(PAPER_LEARNER)
     if args.paper_state:
         # No target in the observation, so nothing to aim elsewhere in hindsight.
         changes.update(paper_state=True, relabel_ratio=0.0)
