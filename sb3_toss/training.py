@@ -27,15 +27,26 @@ from sb3_toss.reward import RewardConfig
 STAGES = ("prior", "main")
 
 
-#: The paper's learner (branching heads, gamma 0.8, no relabelling): ``sb3-toss train
-#: --paper-learner``, or these settings in a config file
-PAPER_LEARNER: dict[str, Any] = {"head": "branching", "gamma": 0.8, "relabel_ratio": 0.0}
+#: The paper's learner (branching heads, gamma 0.8, no relabelling, eq. 1's exploration with
+#: epsilon falling over the whole run): ``sb3-toss train --paper-learner``, or these
+#: settings in a config file
+PAPER_LEARNER: dict[str, Any] = {
+    "head": "branching",
+    "gamma": 0.8,
+    "relabel_ratio": 0.0,
+    "branch_exploration": "joint",
+    "exploration_fraction": 1.0,
+}
+
+
+DEFAULT_RELABEL_RATIO = 0.8
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (defaults: the paper's protocol, with the
-    learner that measures best: the action-in critic, gamma 0; see ``PAPER_LEARNER``).
+    learner that measures best: the action-in critic, gamma 0, hindsight relabelling and
+    per-factor exploration over the first half of each stage; see ``PAPER_LEARNER``).
 
     :param object_name: trained object (``O1``-``O3``, or any catalogue name)
     :param size_mm: custom box (width, depth, height) in mm instead of ``object_name``
@@ -57,7 +68,7 @@ class TrainConfig:
     :param exploration_initial_eps: paper: 0.95
     :param exploration_final_eps: paper: 0.05
     :param exploration_fraction: share of each stage over which epsilon falls (the paper's
-        "0.95 decreasing to 0.05" read as over the whole run: 1.0)
+        "0.95 decreasing to 0.05" read as over the whole run: 1.0; default 0.5)
     :param buffer_size: replay buffer size
     :param learning_starts: tosses before the first gradient step
     :param target_update_interval: tosses between target-network updates
@@ -66,9 +77,10 @@ class TrainConfig:
         (see :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
     :param relabel_ratio: share of every main-stage minibatch aimed at another slot in
         hindsight (:class:`~sb3_toss.envs.relabel.RelabelReplayBuffer`); target-conditioned
-        observation only, 0 turns it off
+        observation only; ``None`` (default): 0.8, or 0 with ``paper_state``; 0 turns it off
     :param td_target: ``"mean"`` (BDQ) or ``"independent"``
-    :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"``
+    :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"`` (default:
+        every factor random with probability epsilon on its own)
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -89,15 +101,15 @@ class TrainConfig:
     net_arch: tuple[int, ...] = (256, 256)
     exploration_initial_eps: float = 0.95
     exploration_final_eps: float = 0.05
-    exploration_fraction: float = 1.0
+    exploration_fraction: float = 0.5
     buffer_size: int = 100_000
     learning_starts: int = 100
     target_update_interval: int = 500
     dueling: bool = False
     head: str = "critic"
-    relabel_ratio: float = 0.0
+    relabel_ratio: float | None = None
     td_target: str = "mean"
-    branch_exploration: str = "joint"
+    branch_exploration: str = "independent"
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -116,9 +128,10 @@ class TrainConfig:
             raise ValueError(f"head={self.head!r}: expected one of {', '.join(map(repr, HEADS))}")
         if self.head != "branching" and self.dueling:
             raise ValueError("dueling=True needs head='branching'")
-        if not 0.0 <= self.relabel_ratio <= 1.0:
-            raise ValueError(f"relabel_ratio={self.relabel_ratio} must be in [0, 1]")
-        if self.relabel_ratio > 0 and self.paper_state:
+        ratio = self.relabel_ratio
+        if ratio is not None and (isinstance(ratio, bool) or not 0.0 <= ratio <= 1.0):
+            raise ValueError(f"relabel_ratio={ratio!r} must be in [0, 1]")
+        if ratio and self.paper_state:
             raise ValueError(
                 f"relabel_ratio={self.relabel_ratio} needs the target in the observation: "
                 "paper_state=False"
@@ -155,6 +168,13 @@ class TrainConfig:
                 f"exploration_initial_eps={self.exploration_initial_eps} must satisfy "
                 "0 <= final <= initial <= 1"
             )
+
+    @property
+    def relabel(self) -> float:
+        """The share of main-stage minibatches relabelled (``relabel_ratio`` resolved)."""
+        if self.relabel_ratio is not None:
+            return float(self.relabel_ratio)
+        return 0.0 if self.paper_state else DEFAULT_RELABEL_RATIO
 
     @property
     def n_prior_episodes(self) -> int:
@@ -244,7 +264,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
     from sb3_toss.bdqn import BranchingDQN
 
     buffer: dict[str, Any] = {}
-    if config.relabel_ratio > 0 and stage == "main":
+    if config.relabel > 0 and stage == "main":
         from sb3_toss.envs.relabel import RelabelReplayBuffer
 
         relabeller = env.env_method("relabeller", indices=[0])[0]
@@ -252,7 +272,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
             "replay_buffer_class": RelabelReplayBuffer,
             "replay_buffer_kwargs": {
                 "relabeller": relabeller,
-                "relabel_ratio": config.relabel_ratio,
+                "relabel_ratio": config.relabel,
             },
         }
 

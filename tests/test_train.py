@@ -108,6 +108,12 @@ def test_train_critic_relabels_the_main_stage_only(tmp_path):
     assert TrainConfig.load(tmp_path / "config.json").relabel_ratio == 0.5
 
 
+def test_relabelling_is_on_by_default_where_there_is_a_target():
+    assert TrainConfig().relabel == 0.8
+    assert TrainConfig(paper_state=True).relabel == 0.0
+    assert TrainConfig(relabel_ratio=0.0).relabel == 0.0
+
+
 def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
     from stable_baselines3.common.callbacks import BaseCallback
 

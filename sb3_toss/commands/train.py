@@ -51,7 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--paper-learner",
         action="store_true",
-        help="the paper's learner exactly: branching heads, gamma 0.8, no relabelling",
+        help="the paper's learner exactly: branching heads, gamma 0.8, eq. 1's exploration over "
+        "the whole run, no relabelling",
     )
     add_arm_option(
         p, "robot of the toss: the fast hand alone (default) or the full arm", default=None
@@ -102,8 +103,7 @@ def _config(args: argparse.Namespace):
 
         changes.update(PAPER_LEARNER)
     if args.paper_state:
-        # No target in the observation, so nothing to aim elsewhere in hindsight.
-        changes.update(paper_state=True, relabel_ratio=0.0)
+        changes["paper_state"] = True
     if args.head is not None:
         changes["head"] = args.head
     if args.arm is not None:
