@@ -120,6 +120,8 @@ class RelabelReplayBuffer(ReplayBuffer):
 
     :param relabeller: the env's :class:`TossRelabeller` (``TossEnv.relabeller()``)
     :param relabel_ratio: share of each minibatch aimed elsewhere, in [0, 1]
+    :param free_only: relabel only tosses whose box touched no wall and no neighbour (their
+        landing is the one most likely to be the same elsewhere); the others keep their slot
     """
 
     def __init__(
@@ -133,6 +135,7 @@ class RelabelReplayBuffer(ReplayBuffer):
         handle_timeout_termination: bool = True,
         relabeller: TossRelabeller | None = None,
         relabel_ratio: float = 0.5,
+        free_only: bool = False,
     ) -> None:
         if relabeller is None:
             raise ValueError("RelabelReplayBuffer needs a relabeller (TossEnv.relabeller())")
@@ -157,6 +160,8 @@ class RelabelReplayBuffer(ReplayBuffer):
         self.relabel_ratio = float(relabel_ratio)
         self.landings = np.zeros((self.buffer_size, self.n_envs, len(LANDING_KEYS)), np.float32)
         self.slots = np.zeros((self.buffer_size, self.n_envs), np.int64)
+        self.free_only = bool(free_only)
+        self.free = np.zeros((self.buffer_size, self.n_envs), bool)
         # Tables over slot numbers, so that a minibatch is relabelled with array operations.
         r = relabeller
         grid = r.grid
@@ -175,6 +180,10 @@ class RelabelReplayBuffer(ReplayBuffer):
     ) -> None:
         self.landings[self.pos] = [[float(info[k]) for k in LANDING_KEYS] for info in infos]
         self.slots[self.pos] = [self.relabeller.slot_index(o[-2:]) for o in np.asarray(obs)]
+        self.free[self.pos] = [
+            info.get("neighbour_contacts", 0) == 0 and info.get("wall_contacts", 0) == 0
+            for info in infos
+        ]
         super().add(obs, next_obs, action, reward, done, infos)
 
     def _get_samples(
@@ -187,6 +196,8 @@ class RelabelReplayBuffer(ReplayBuffer):
         next_obs = self.next_observations[batch_inds, env_indices, :].copy()
         rewards = self.rewards[batch_inds, env_indices].copy()
         relabel = np.random.random(len(batch_inds)) < self.relabel_ratio  # noqa: NPY002
+        if self.free_only:
+            relabel &= self.free[batch_inds, env_indices]
         if relabel.any():
             rows = np.flatnonzero(relabel)
             old = self.slots[batch_inds[rows], env_indices[rows]]

@@ -69,7 +69,7 @@ def test_env_relabels_its_own_toss_exactly():
         gym.make("sb3_toss/Toss-v0", reward_config=prior).unwrapped.relabeller()
 
 
-def _buffer(ratio: float) -> RelabelReplayBuffer:
+def _buffer(ratio: float, free_only: bool = False) -> RelabelReplayBuffer:
     obs_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
     return RelabelReplayBuffer(
         50,
@@ -79,10 +79,11 @@ def _buffer(ratio: float) -> RelabelReplayBuffer:
         n_envs=2,
         relabeller=TossRelabeller(O1, RewardConfig()),
         relabel_ratio=ratio,
+        free_only=free_only,
     )
 
 
-def _fill(buffer: RelabelReplayBuffer) -> list[Landing]:
+def _fill(buffer: RelabelReplayBuffer, touched: bool = False) -> list[Landing]:
     relabeller = buffer.relabeller
     rng = np.random.default_rng(0)
     landings = []
@@ -93,7 +94,7 @@ def _fill(buffer: RelabelReplayBuffer) -> list[Landing]:
             landing = Landing(True, *rng.uniform(-0.1, 0.1, 2), 0.3, *rng.uniform(0, 200, 2))
             landings.append(landing)
             obs.append(np.r_[rng.uniform(-1, 1, 4), relabeller.target_code(slot)])
-            infos.append(landing._asdict())
+            infos.append({**landing._asdict(), "wall_contacts": int(touched)})
             rewards.append(relabeller.reward(landing))
         obs = np.asarray(obs, np.float32)
         buffer.add(obs, obs, np.zeros((2, 6)), np.asarray(rewards), np.zeros(2), infos)
@@ -138,6 +139,20 @@ def test_buffer_without_relabelling_is_sb3s():
     }
     for o, r in zip(batch.observations.numpy(), batch.rewards.numpy()[:, 0], strict=True):
         assert stored[tuple(o.round(6))] == pytest.approx(r)
+
+
+def test_free_only_keeps_the_slot_of_tosses_that_touched_something():
+    np.random.seed(2)  # noqa: NPY002
+    buffer = _buffer(1.0, free_only=True)
+    _fill(buffer, touched=True)
+    batch = buffer.sample(128)
+    stored = {tuple(o.round(6)) for o in buffer.observations.reshape(-1, 6)}
+    assert all(tuple(o.round(6)) in stored for o in batch.observations.numpy())
+    free = _buffer(1.0, free_only=True)
+    _fill(free)
+    assert free.free.sum() == 20
+    moved = [tuple(o.round(6)) not in stored for o in free.sample(128).observations.numpy()]
+    assert any(moved)
 
 
 def test_buffer_checks_its_input():

@@ -1,0 +1,138 @@
+"""
+Learners compared online: train each on ``Toss-v0`` for a budget of tosses, score its greedy
+tosses in physics.
+
+Each variant is a set of ``BranchingDQN`` settings (below). ``--setting paper``: the
+paper's 4-value state, one fixed slot, C1F1M0; scored on ``--eval`` greedy tosses in a row.
+``--setting target``: the target-conditioned state over every slot and C-pattern, as
+``sb3-toss train`` trains; scored on ``--per-slot`` greedy tosses at each of the 20 slots
+with no neighbouring boxes (C1F1M0, C2F2M0 or C3F3M0 by the walls around the slot). One
+env, no prior stage; training and scoring seeds follow ``--seeds``.
+
+Usage::
+
+    python benchmarks/online_learners.py --setting paper --steps 12000 --seeds 0 1 \\
+        --variants critic-joint critic-joint-gamma critic
+    python benchmarks/online_learners.py --setting target --steps 20000 --seeds 0 1 \\
+        --variants critic critic-no-relabel
+"""
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
+from sb3_toss import BranchingDQN
+from sb3_toss.envs.relabel import RelabelReplayBuffer
+from sb3_toss.patterns import side_kinds
+
+CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
+PER_FACTOR = {"branch_exploration": "independent", "exploration_fraction": 0.5}
+#: name -> (BranchingDQN keyword arguments, share of minibatches relabelled)
+VARIANTS: dict[str, tuple[dict, float]] = {
+    "paper": ({}, 0.0),
+    "critic-joint": (CRITIC, 0.0),
+    "critic-joint-gamma": ({**CRITIC, "gamma": 0.8}, 0.0),
+    "critic-joint-relabel": (CRITIC, 0.8),
+    "critic-no-relabel": ({**CRITIC, **PER_FACTOR}, 0.0),
+    "critic": ({**CRITIC, **PER_FACTOR}, 0.8),  # sb3-toss train's learner
+    "critic-free-relabel": ({**CRITIC, **PER_FACTOR}, 0.8),
+}
+M0 = {0: "C1F1M0", 1: "C2F2M0", 2: "C3F3M0"}
+
+
+def train(variant: str, args: argparse.Namespace, seed: int) -> BranchingDQN:
+    kwargs, relabel = VARIANTS[variant]
+    env_kwargs = {"object_name": args.object}
+    if args.setting == "paper":
+        env_kwargs.update(paper_state=True, cpattern="C1F1M0")
+        relabel = 0.0  # no target to aim elsewhere
+    env = gym.make("sb3_toss/Toss-v0", **env_kwargs)
+    extra = {}
+    if relabel > 0:
+        extra = {
+            "replay_buffer_class": RelabelReplayBuffer,
+            "replay_buffer_kwargs": {
+                "relabeller": env.unwrapped.relabeller(),
+                "relabel_ratio": relabel,
+                "free_only": variant == "critic-free-relabel",
+            },
+        }
+    model = BranchingDQN("MlpPolicy", env, seed=seed, device="cpu", **kwargs, **extra)
+    model.learn(args.steps)
+    env.close()
+    return model
+
+
+def score(model: BranchingDQN, args: argparse.Namespace, seed: int) -> tuple[float, list]:
+    """In-slot share of greedy tosses (and per grid row for the target setting)."""
+    if args.setting == "paper":
+        env = gym.make(
+            "sb3_toss/Toss-v0", object_name=args.object, paper_state=True, cpattern="C1F1M0"
+        )
+        hits = 0
+        obs, _ = env.reset(seed=1000 + seed)
+        for _ in range(args.eval):
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, _, truncated, info = env.step(action)
+            hits += bool(info["in_slot"])
+            if truncated:
+                obs, _ = env.reset()
+        env.close()
+        return hits / args.eval, []
+    env = gym.make("sb3_toss/Toss-v0", object_name=args.object).unwrapped
+    env.reset(seed=1000 + seed)
+    rows = np.zeros(4)
+    for r in range(4):
+        for c in range(5):
+            walls = side_kinds(np.zeros((4, 5), dtype=bool), r, c).count("wall")
+            for _ in range(args.per_slot):
+                obs, _ = env.reset(options={"slot": (r, c), "cpattern": M0[walls]})
+                action, _ = model.predict(obs, deterministic=True)
+                rows[r] += bool(env.step(action)[4]["in_slot"])
+    env.close()
+    rows /= 5 * args.per_slot
+    return float(rows.mean()), rows.round(3).tolist()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("--setting", choices=("paper", "target"), default="target")
+    parser.add_argument("--steps", type=int, default=20000, help="training tosses")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--variants", nargs="+", default=["critic"], choices=list(VARIANTS))
+    parser.add_argument("--object", default="O1")
+    parser.add_argument("--eval", type=int, default=200, help="greedy tosses (paper)")
+    parser.add_argument("--per-slot", type=int, default=10, help="greedy tosses per slot")
+    args = parser.parse_args()
+    if min(args.steps, args.eval, args.per_slot) < 1:
+        parser.error("--steps, --eval and --per-slot must be at least 1")
+    th.set_num_threads(1)  # small networks; and two of these may share a machine's cores
+    for variant in args.variants:
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            model = train(variant, args, seed)
+            elapsed = time.perf_counter() - t0
+            rate, rows = score(model, args, seed)
+            print(
+                json.dumps(
+                    {
+                        "variant": variant,
+                        "setting": args.setting,
+                        "seed": seed,
+                        "steps": args.steps,
+                        "in_slot": round(rate, 3),
+                        "rows": rows,
+                        "train_s": round(elapsed),
+                    }
+                ),
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
