@@ -41,6 +41,14 @@ VARIANTS: dict[str, tuple[dict, float]] = {
     "critic-no-relabel": ({**CRITIC, **PER_FACTOR}, 0.0),
     "critic": ({**CRITIC, **PER_FACTOR}, 0.8),  # sb3-toss train's learner
     "critic-free-relabel": ({**CRITIC, **PER_FACTOR}, 0.8),
+    "critic-wide": (
+        {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [512, 512]}},
+        0.8,
+    ),
+    "critic-deep": (
+        {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
+        0.8,
+    ),
 }
 M0 = {0: "C1F1M0", 1: "C2F2M0", 2: "C3F3M0"}
 

@@ -57,6 +57,8 @@ class TrainConfig:
     :param n_envs: simulators in parallel (subprocesses when > 1)
     :param seed: seed of the envs, the sampler and the network
     :param paper_state: the paper's exact 4-value observation with one fixed target
+    :param cpattern: train in this C-pattern only (a label such as ``"C1F1M0"``); ``None``:
+        a C-pattern drawn uniformly from the 12 for every episode
     :param arm: the toss's robot: ``"hand"`` (the fast toss) or ``"full"`` (the full arm)
     :param reward: main-stage reward (paper eqs. 2-5); the prior stage uses its thresholds
         with ``mode="prior"``
@@ -93,6 +95,7 @@ class TrainConfig:
     n_envs: int = 1
     seed: int = 0
     paper_state: bool = False
+    cpattern: str | None = None
     arm: str = "hand"
     reward: RewardConfig = field(default_factory=RewardConfig)
     learning_rate: float = 1e-3
@@ -120,6 +123,15 @@ class TrainConfig:
         else:
             get_object(self.object_name)
         object.__setattr__(self, "net_arch", tuple(int(v) for v in self.net_arch))
+        if self.cpattern is not None:
+            from sb3_toss.patterns import parse_cpattern
+
+            pattern = parse_cpattern(self.cpattern)
+            if self.paper_state and pattern.n_walls:
+                # The paper state's one slot is inside the grid: no walls around it.
+                raise ValueError(
+                    f"cpattern={self.cpattern!r} has walls; the paper state's slot has none"
+                )
         if self.arm not in ("hand", "full"):  # the settings of World(arm=...)
             raise ValueError(f"arm={self.arm!r}: expected 'hand' or 'full'")
         from sb3_toss.bdqn.policies import HEADS
@@ -232,6 +244,7 @@ def make_env_fn(config: TrainConfig, stage: str) -> Callable[[], Any]:
         "object_name": config.object_name,
         "size_mm": config.size_mm,
         "paper_state": config.paper_state,
+        "cpattern": config.cpattern,
         "arm": config.arm,
         "reward_config": reward,
         "episode_length": config.episode_length,

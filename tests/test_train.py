@@ -49,6 +49,8 @@ def test_config_round_trip(tmp_path):
         ({"head": "critic", "dueling": True}, "dueling=True needs head='branching'"),
         ({"relabel_ratio": 1.5}, "relabel_ratio=1.5"),
         ({"relabel_ratio": 0.5, "paper_state": True}, "paper_state=False"),
+        ({"cpattern": "C9F9M9"}, "unknown C-pattern 'C9F9M9'"),
+        ({"cpattern": "C2F2M0", "paper_state": True}, "has walls"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):

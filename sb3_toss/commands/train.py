@@ -42,6 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the paper's 4-value observation with one fixed target slot",
     )
     p.add_argument(
+        "--cpattern",
+        default=None,
+        help="train in this C-pattern only, e.g. C1F1M0 (default: all 12, drawn per episode)",
+    )
+    p.add_argument(
         "--head",
         choices=("branching", "sequential", "critic"),
         default=None,
@@ -106,6 +111,8 @@ def _config(args: argparse.Namespace):
         changes["paper_state"] = True
     if args.head is not None:
         changes["head"] = args.head
+    if args.cpattern is not None:
+        changes["cpattern"] = args.cpattern
     if args.arm is not None:
         changes["arm"] = args.arm
     config = replace(config, **changes)
