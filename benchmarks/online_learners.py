@@ -45,6 +45,15 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [512, 512]}},
         0.8,
     ),
+    "critic-batch256": ({**CRITIC, **PER_FACTOR, "batch_size": 256}, 0.8),
+    "critic-search": (
+        {
+            **CRITIC,
+            **PER_FACTOR,
+            "policy_kwargs": {"head": "critic", "candidates": 8192, "sweeps": 3},
+        },
+        0.8,
+    ),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,
