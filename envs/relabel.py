@@ -72,6 +72,10 @@ class TossRelabeller:
         """Slot number ``index`` (row-major) as (row, col)."""
         return divmod(int(index), self.grid.cols)
 
+    def index(self, slot: tuple[int, int]) -> int:
+        """The slot number of ``slot``."""
+        return int(slot[0]) * self.grid.cols + int(slot[1])
+
     def target_code(self, slot: tuple[int, int]) -> np.ndarray:
         """The two target entries of the observation for ``slot``."""
         grid = self.grid
@@ -83,17 +87,24 @@ class TossRelabeller:
         grid = self.grid
         (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
         xy = (np.asarray(target_code, dtype=float) + 1.0) / 2.0 * (sx, sy) + (x0, y0)
-        row, col = grid.slot_of(xy)
-        return row * grid.cols + col
+        return self.index(grid.slot_of(xy))
+
+    @cached_property
+    def codes(self) -> np.ndarray:
+        """Target entries of every slot, by slot number: shape (n_slots, 2)."""
+        return np.stack([self.target_code(self.slot(i)) for i in range(self.n_slots)])
+
+    @cached_property
+    def plane(self) -> np.ndarray:
+        """Every slot's distance along its swing plane, by slot number (m)."""
+        centres = (self.grid.slot_center(*self.slot(i)) for i in range(self.n_slots))
+        return np.array([plane_distance(c, ARM_BASE_XY) for c in centres])
 
     def moved(self, landing: Landing, slot: tuple[int, int], new_slot: tuple[int, int]) -> Landing:
         """``landing`` of a toss aimed at ``slot``, as seen from ``new_slot`` had the same
         action been aimed there."""
-        grid = self.grid
-        shift = plane_distance(grid.slot_center(*slot), ARM_BASE_XY) - plane_distance(
-            grid.slot_center(*new_slot), ARM_BASE_XY
-        )
-        return landing._replace(dx_signed=landing.dx_signed + shift)
+        shift = self.plane[self.index(slot)] - self.plane[self.index(new_slot)]
+        return landing._replace(dx_signed=landing.dx_signed + float(shift))
 
     def reward(self, landing: Landing) -> float:
         """The env's reward for ``landing`` (contacts unknown, so counted as none)."""
@@ -162,12 +173,6 @@ class RelabelReplayBuffer(ReplayBuffer):
         self.slots = np.zeros((self.buffer_size, self.n_envs), np.int64)
         self.free_only = bool(free_only)
         self.free = np.zeros((self.buffer_size, self.n_envs), bool)
-        # Tables over slot numbers, so that a minibatch is relabelled with array operations.
-        r = relabeller
-        grid = r.grid
-        centres = [grid.slot_center(*r.slot(i)) for i in range(r.n_slots)]
-        self._codes = np.stack([r.target_code(r.slot(i)) for i in range(r.n_slots)])
-        self._plane = np.array([plane_distance(c, ARM_BASE_XY) for c in centres])
 
     def add(
         self,
@@ -203,10 +208,12 @@ class RelabelReplayBuffer(ReplayBuffer):
             old = self.slots[batch_inds[rows], env_indices[rows]]
             new = np.random.randint(0, self.relabeller.n_slots, size=len(rows))  # noqa: NPY002
             landings = self.landings[batch_inds[rows], env_indices[rows]].copy()
-            landings[:, 1] += self._plane[old] - self._plane[new]
+            # TossRelabeller.moved, on the whole minibatch at once.
+            plane = self.relabeller.plane
+            landings[:, 1] += plane[old] - plane[new]
             rewards[rows] = [self.relabeller.reward(Landing(*map(float, x))) for x in landings]
-            obs[rows, -2:] = self._codes[new]
-            next_obs[rows, -2:] = self._codes[new]
+            obs[rows, -2:] = self.relabeller.codes[new]
+            next_obs[rows, -2:] = self.relabeller.codes[new]
         dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
         data = (
             self._normalize_obs(obs, env),
