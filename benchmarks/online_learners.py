@@ -54,6 +54,10 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         },
         0.8,
     ),
+    "critic-narrow": (
+        {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "candidates": 256}},
+        0.8,
+    ),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,
