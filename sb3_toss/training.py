@@ -141,7 +141,11 @@ class TrainConfig:
         if self.head != "branching" and self.dueling:
             raise ValueError("dueling=True needs head='branching'")
         ratio = self.relabel_ratio
-        if ratio is not None and (isinstance(ratio, bool) or not 0.0 <= ratio <= 1.0):
+        if ratio is not None and (
+            isinstance(ratio, bool)
+            or not isinstance(ratio, (int, float))
+            or not 0.0 <= ratio <= 1.0
+        ):
             raise ValueError(f"relabel_ratio={ratio!r} must be in [0, 1]")
         if ratio and self.paper_state:
             raise ValueError(

@@ -48,6 +48,8 @@ def test_config_round_trip(tmp_path):
         ({"head": "sequential", "dueling": True}, "dueling=True needs head='branching'"),
         ({"head": "critic", "dueling": True}, "dueling=True needs head='branching'"),
         ({"relabel_ratio": 1.5}, "relabel_ratio=1.5"),
+        ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
+        ({"cpattern": 3}, "unknown C-pattern 3"),
         ({"relabel_ratio": 0.5, "paper_state": True}, "paper_state=False"),
         ({"cpattern": "C9F9M9"}, "unknown C-pattern 'C9F9M9'"),
         ({"cpattern": "C2F2M0", "paper_state": True}, "has walls"),
