@@ -210,3 +210,23 @@ def test_short_training_beats_random(tmp_path):
     diff = np.asarray(diff)
     standard_error = diff.std(ddof=1) / np.sqrt(len(diff))
     assert diff.mean() > max(0.3, 2.0 * standard_error), (diff.mean(), standard_error)
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        ([], {"head": "critic", "gamma": 0.0, "relabel": 0.8}),
+        (["--paper-learner"], {"head": "branching", "gamma": 0.8, "relabel": 0.0}),
+        (["--paper-learner", "--head", "critic"], {"head": "critic", "gamma": 0.8}),
+        (["--paper-state", "--cpattern", "C1F1M0"], {"relabel": 0.0, "cpattern": "C1F1M0"}),
+    ],
+)
+def test_train_flags_set_the_learner(argv, expected):
+    from sb3_toss.cli import build_parser
+    from sb3_toss.commands.train import _config
+
+    config, _ = _config(build_parser().parse_args(["train", *argv]))
+    for name, value in expected.items():
+        assert getattr(config, name) == value, name
+    if "--paper-learner" in argv and "--head" not in argv:
+        assert config.branch_exploration == "joint" and config.exploration_fraction == 1.0
