@@ -58,6 +58,10 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "candidates": 256}},
         0.8,
     ),
+    "critic-ensemble": (
+        {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "n_critics": 2}},
+        0.8,
+    ),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,

@@ -122,6 +122,7 @@ def assert_valid_actions(actions: np.ndarray, space: spaces.MultiDiscrete) -> No
         {"policy_kwargs": {"head": "sequential", "prefix_code": "value"}},
         {"policy_kwargs": {"head": "critic", "candidates": 64}},
         {"policy_kwargs": {"head": "critic", "sweeps": 0}, "n_steps": 3, "gamma": 0.0},
+        {"policy_kwargs": {"head": "critic", "n_critics": 2}},
     ],
 )
 def test_run(kwargs):
@@ -639,11 +640,27 @@ def test_critic_greedy_is_a_coordinate_maximum_of_its_values():
     assert model.q_net.torso[0].in_features == q_net.features_dim + len(SMALL_NVEC)
 
 
+def test_critic_ensemble_acts_on_the_minimum():
+    model = small_model(policy_kwargs={"head": "critic", "n_critics": 3, "candidates": 64})
+    model.learn(200)
+    q_net = model.q_net
+    obs = th.as_tensor(fixed_obs())
+    with th.no_grad():
+        greedy = q_net.critic_greedy(obs)
+        each = q_net.critic_values(obs, greedy, each=True)
+        assert each.shape == (len(obs), 3)
+        np.testing.assert_allclose(q_net.critic_values(obs, greedy), each.min(dim=1).values)
+        assert not th.allclose(each[:, 0], each[:, 1])  # separately initialised critics
+    assert len(q_net.more_critics) == 2
+
+
 def test_critic_options_are_checked():
     with pytest.raises(ValueError, match="candidates=0"):
         small_model(policy_kwargs={"head": "critic", "candidates": 0})
     with pytest.raises(ValueError, match="dueling aggregation needs head='branching'"):
         small_model(policy_kwargs={"head": "critic", "dueling": True})
+    with pytest.raises(ValueError, match="n_critics=0"):
+        small_model(policy_kwargs={"head": "critic", "n_critics": 0})
     with pytest.raises(ValueError, match="target_candidates=0"):
         small_model(policy_kwargs={"head": "critic"}, target_candidates=0)
 

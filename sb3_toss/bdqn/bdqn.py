@@ -299,8 +299,9 @@ class BranchingDQN(DQN):
                 next_q = next_q.unsqueeze(1)
             target_q_values = data.rewards + (1 - data.dones) * discounts * next_q
         indices = data.actions.long() - q_net.action_start
-        current = q_net.critic_values(data.observations, indices).unsqueeze(1)
-        return F.smooth_l1_loss(current, target_q_values)
+        # Every critic learns the same target on its own; their minimum is what acts.
+        current = q_net.critic_values(data.observations, indices, each=True)
+        return F.smooth_l1_loss(current, target_q_values.expand_as(current))
 
     def predict(
         self,

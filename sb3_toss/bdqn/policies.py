@@ -98,6 +98,8 @@ class BranchingQNetwork(BasePolicy):
         that neighbouring bins, such as neighbouring joint angles, look alike)
     :param candidates: Sampled actions the critic's greedy search starts from
     :param sweeps: Rounds of coordinate ascent after the sampled start
+    :param n_critics: Critics, each with its own torso, trained on the same targets; the
+        search maximises their minimum (pessimism against the search's own overestimates)
     """
 
     action_space: spaces.MultiDiscrete
@@ -117,8 +119,11 @@ class BranchingQNetwork(BasePolicy):
         prefix_code: str = "onehot",
         candidates: int = 2048,
         sweeps: int = 2,
+        n_critics: int = 1,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if int(n_critics) < 1:
+            raise ValueError(f"n_critics={n_critics} must be at least 1")
         if int(candidates) < 1 or int(sweeps) < 0:
             raise ValueError(
                 f"candidates={candidates}, sweeps={sweeps}: need candidates >= 1, sweeps >= 0"
@@ -150,6 +155,7 @@ class BranchingQNetwork(BasePolicy):
         self.prefix_code = prefix_code
         self.candidates = int(candidates)
         self.sweeps = int(sweeps)
+        self.n_critics = int(n_critics)
 
         nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
         self.n_branches = len(nvec)
@@ -166,6 +172,11 @@ class BranchingQNetwork(BasePolicy):
         self.latent_dim = last_dim
         if head == "critic":
             self.heads = nn.Linear(last_dim, 1)
+            # More critics, each with its own torso: the search maximises their minimum.
+            self.more_critics = nn.ModuleList(
+                nn.Sequential(*create_mlp(torso_in, 1, net_arch, activation_fn))
+                for _ in range(self.n_critics - 1)
+            )
         elif head == "branching":
             self.heads: nn.Module = nn.Linear(last_dim, n_outputs)
         else:
@@ -248,16 +259,17 @@ class BranchingQNetwork(BasePolicy):
                 inputs = th.cat([inputs, self._code(q.max(dim=1).indices, d, latent)], dim=1)
         return th.cat(parts, dim=1)
 
-    def critic_values(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
+    def critic_values(self, obs: PyTorchObs, indices: th.Tensor, each: bool = False) -> th.Tensor:
         """
-        The critic's ``Q(s, a)`` for given actions.
+        The critic's ``Q(s, a)`` for given actions (the minimum over the critics).
 
         :param obs: Observation
         :param indices: 0-based bins of every factor, shape ``(batch, n_branches)``
-        :return: Tensor of shape ``(batch,)``
+        :param each: every critic's value instead of their minimum
+        :return: Tensor of shape ``(batch,)``, or ``(batch, n_critics)`` with ``each``
         """
         features = self.extract_features(obs, self.features_extractor)
-        return self._critic(features, indices.unsqueeze(1)).squeeze(1)
+        return self._critic(features, indices.unsqueeze(1), each).squeeze(1)
 
     def critic_greedy(
         self, obs: PyTorchObs, candidates: int | None = None, sweeps: int | None = None
@@ -273,11 +285,16 @@ class BranchingQNetwork(BasePolicy):
         features = self.extract_features(obs, self.features_extractor)
         return self._search(features, candidates, sweeps)
 
-    def _critic(self, features: th.Tensor, indices: th.Tensor) -> th.Tensor:
-        """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k)."""
+    def _critic(self, features: th.Tensor, indices: th.Tensor, each: bool = False) -> th.Tensor:
+        """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
+        the minimum over the critics (``each``: every critic's, (batch, k, n_critics))."""
         code = 2.0 * indices.to(features.dtype) / (self.nvec - 1).clamp(min=1) - 1.0
         rows = features.unsqueeze(1).expand(-1, indices.shape[1], -1)
-        return self.heads(self.torso(th.cat([rows, code], dim=2))).squeeze(2)
+        x = th.cat([rows, code], dim=2)
+        q = self.heads(self.torso(x))
+        if self.n_critics > 1:
+            q = th.cat([q, *(critic(x) for critic in self.more_critics)], dim=2)
+        return q if each else q.min(dim=2).values
 
     def _search(
         self, features: th.Tensor, candidates: int | None = None, sweeps: int | None = None
@@ -378,6 +395,7 @@ class BranchingQNetwork(BasePolicy):
                 prefix_code=self.prefix_code,
                 candidates=self.candidates,
                 sweeps=self.sweeps,
+                n_critics=self.n_critics,
             )
         )
         return data
@@ -407,6 +425,7 @@ class BranchingDQNPolicy(BasePolicy):
     :param prefix_code: ``"onehot"`` or ``"value"``, see :class:`BranchingQNetwork`
     :param candidates: Sampled starts of the critic's greedy search
     :param sweeps: Rounds of coordinate ascent of the critic's greedy search
+    :param n_critics: Critics whose minimum the search maximises, see :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -430,6 +449,7 @@ class BranchingDQNPolicy(BasePolicy):
         prefix_code: str = "onehot",
         candidates: int = 2048,
         sweeps: int = 2,
+        n_critics: int = 1,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         super().__init__(
@@ -461,6 +481,7 @@ class BranchingDQNPolicy(BasePolicy):
             "prefix_code": prefix_code,
             "candidates": candidates,
             "sweeps": sweeps,
+            "n_critics": n_critics,
         }
 
         self._build(lr_schedule)
@@ -508,6 +529,7 @@ class BranchingDQNPolicy(BasePolicy):
                 prefix_code=self.net_args["prefix_code"],
                 candidates=self.net_args["candidates"],
                 sweeps=self.net_args["sweeps"],
+                n_critics=self.net_args["n_critics"],
                 lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
