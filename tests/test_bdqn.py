@@ -618,13 +618,18 @@ def test_critic_learns_coupled_factors():
     assert _coupled_success("critic") >= 0.9
 
 
-def test_critic_greedy_is_a_coordinate_maximum_of_its_values():
-    model = small_model(policy_kwargs={"head": "critic", "candidates": 8, "sweeps": 3})
-    model.learn(300)
-    q_net = model.q_net
+def _trained_critic(steps: int, **kwargs):
+    """A small critic after ``steps`` tosses, fixed observations and its greedy actions."""
+    model = small_model(policy_kwargs={"head": "critic", **kwargs})
+    model.learn(steps)
     obs = th.as_tensor(fixed_obs())
     with th.no_grad():
-        greedy = q_net.critic_greedy(obs)
+        return model.q_net, obs, model.q_net.critic_greedy(obs)
+
+
+def test_critic_greedy_is_a_coordinate_maximum_of_its_values():
+    q_net, obs, greedy = _trained_critic(300, candidates=8, sweeps=3)
+    with th.no_grad():
         values = q_net.q_values_flat(obs)
         # Per factor, the greedy bin is the best of that factor's bins, the others held.
         np.testing.assert_array_equal(q_net.greedy_indices(values).numpy(), greedy.numpy())
@@ -637,16 +642,12 @@ def test_critic_greedy_is_a_coordinate_maximum_of_its_values():
             q_starts = q_net.critic_values(obs[row : row + 1].expand(len(starts), -1), starts)
             assert float(q_starts.max()) <= float(best[row]) + 1e-6
     assert q_net.heads.out_features == 1
-    assert model.q_net.torso[0].in_features == q_net.features_dim + len(SMALL_NVEC)
+    assert q_net.torso[0].in_features == q_net.features_dim + len(SMALL_NVEC)
 
 
 def test_critic_ensemble_acts_on_the_minimum():
-    model = small_model(policy_kwargs={"head": "critic", "n_critics": 3, "candidates": 64})
-    model.learn(200)
-    q_net = model.q_net
-    obs = th.as_tensor(fixed_obs())
+    q_net, obs, greedy = _trained_critic(200, n_critics=3, candidates=64)
     with th.no_grad():
-        greedy = q_net.critic_greedy(obs)
         each = q_net.critic_values(obs, greedy, each=True)
         assert each.shape == (len(obs), 3)
         np.testing.assert_allclose(q_net.critic_values(obs, greedy), each.min(dim=1).values)
