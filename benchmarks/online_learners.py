@@ -28,7 +28,7 @@ import torch as th
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
 from sb3_toss.envs.relabel import RelabelReplayBuffer
-from sb3_toss.patterns import side_kinds
+from sb3_toss.patterns import classify_slot
 
 CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
 PER_FACTOR = {"branch_exploration": "independent", "exploration_fraction": 0.5}
@@ -67,7 +67,6 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         0.8,
     ),
 }
-M0 = {0: "C1F1M0", 1: "C2F2M0", 2: "C3F3M0"}
 
 
 def train(variant: str, args: argparse.Namespace, seed: int) -> BranchingDQN:
@@ -114,9 +113,9 @@ def score(model: BranchingDQN, args: argparse.Namespace, seed: int) -> tuple[flo
     rows = np.zeros(4)
     for r in range(4):
         for c in range(5):
-            walls = side_kinds(np.zeros((4, 5), dtype=bool), r, c).count("wall")
+            empty = classify_slot(np.zeros((4, 5), dtype=bool), r, c).name
             for _ in range(args.per_slot):
-                obs, _ = env.reset(options={"slot": (r, c), "cpattern": M0[walls]})
+                obs, _ = env.reset(options={"slot": (r, c), "cpattern": empty})
                 action, _ = model.predict(obs, deterministic=True)
                 rows[r] += bool(env.step(action)[4]["in_slot"])
     env.close()

@@ -24,14 +24,12 @@ import torch as th
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
-from sb3_toss.patterns import side_kinds
-
-M0 = {0: "C1F1M0", 1: "C2F2M0", 2: "C3F3M0"}  # no neighbours, by walls around the slot
+from sb3_toss.patterns import classify_slot
 
 
 def empty_pattern(slot: tuple[int, int]) -> str:
     """The C-pattern of ``slot`` with no neighbouring boxes."""
-    return M0[side_kinds(np.zeros((4, 5), dtype=bool), *slot).count("wall")]
+    return classify_slot(np.zeros((4, 5), dtype=bool), *slot).name
 
 
 def run_config(model_path: Path) -> dict:

@@ -291,7 +291,8 @@ class BranchingDQN(DQN):
         q_net = self.q_net
         with th.no_grad():
             next_q = 0.0
-            if th.any(data.dones < 1) and (not isinstance(discounts, float) or discounts > 0):
+            # The float check first: at gamma 0 no tensor is read back (no sync per update).
+            if (not isinstance(discounts, float) or discounts > 0) and th.any(data.dones < 1):
                 next_actions = q_net.critic_greedy(
                     data.next_observations, self.target_candidates, self.target_sweeps
                 )

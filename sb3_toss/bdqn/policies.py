@@ -238,7 +238,7 @@ class BranchingQNetwork(BasePolicy):
         """
         if self.head == "critic":
             features = self.extract_features(obs, self.features_extractor)
-            return self._coordinate_values(features, self._search(features))[1]
+            return self._coordinate_values(features, self._search(features))
         latent = self.latent(obs)
         if self.head == "sequential":
             return self._decode(latent)
@@ -311,16 +311,14 @@ class BranchingQNetwork(BasePolicy):
                 best[:, d] = self._critic(features, trial).max(dim=1).indices
         return best
 
-    def _coordinate_values(
-        self, features: th.Tensor, best: th.Tensor
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """Every action that differs from ``best`` in one factor, and its Q, flat."""
+    def _coordinate_values(self, features: th.Tensor, best: th.Tensor) -> th.Tensor:
+        """Q of every action that differs from ``best`` in one factor, flat: (batch, sum(nvec))."""
         n_out = int(self.nvec.sum())
         trial = best.unsqueeze(1).repeat(1, n_out, 1)
         trial[:, th.arange(n_out), self.branch_index] = th.cat(
             [th.arange(int(n), device=best.device) for n in self.nvec]
         )
-        return trial, self._critic(features, trial)
+        return self._critic(features, trial)
 
     def _code(self, index: th.Tensor, d: int, like: th.Tensor) -> th.Tensor:
         """Factor ``d``'s chosen bins as a sequential head's input."""
