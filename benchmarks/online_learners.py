@@ -41,10 +41,6 @@ VARIANTS: dict[str, tuple[dict, float]] = {
     "critic-no-relabel": ({**CRITIC, **PER_FACTOR}, 0.0),
     "critic": ({**CRITIC, **PER_FACTOR}, 0.8),  # sb3-toss train's learner
     "critic-free-relabel": ({**CRITIC, **PER_FACTOR}, 0.8),
-    "critic-wide": (
-        {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [512, 512]}},
-        0.8,
-    ),
     "critic-batch256": ({**CRITIC, **PER_FACTOR, "batch_size": 256}, 0.8),
     "critic-search": (
         {

@@ -62,8 +62,11 @@ def main() -> None:
         kwargs["size_mm"] = tuple(config["size_mm"])
     else:
         kwargs["object_name"] = args.object or config.get("object_name", "O1")
-    env = gym.make("sb3_toss/Toss-v0", **kwargs).unwrapped
-    model = BranchingDQN.load(path, device="cpu")
+    try:
+        env = gym.make("sb3_toss/Toss-v0", **kwargs).unwrapped
+        model = BranchingDQN.load(path, device="cpu")
+    except (ValueError, KeyError, OSError) as exc:  # a bad object or a file that is no model
+        parser.error(f"{path}: {exc}")
     t0 = time.perf_counter()
     env.reset(seed=args.seed)
     if kwargs["paper_state"]:
