@@ -24,6 +24,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
@@ -65,7 +66,24 @@ VARIANTS: dict[str, tuple[dict, float]] = {
 }
 
 
-def train(variant: str, args: argparse.Namespace, seed: int) -> BranchingDQN:
+class ScoreAt(BaseCallback):
+    """Scores the greedy policy at given timesteps of one run (a learning curve)."""
+
+    def __init__(self, at: list[int], args: argparse.Namespace, seed: int) -> None:
+        super().__init__()
+        self.at, self.args, self.seed = sorted(at), args, seed
+        self.curve: list[tuple[int, float, list]] = []
+
+    def _on_step(self) -> bool:
+        if self.at and self.num_timesteps >= self.at[0]:
+            self.at.pop(0)
+            self.curve.append((self.num_timesteps, *score(self.model, self.args, self.seed)))
+        return True
+
+
+def train(
+    variant: str, args: argparse.Namespace, seed: int, callback: BaseCallback | None = None
+) -> BranchingDQN:
     kwargs, relabel = VARIANTS[variant]
     env_kwargs = {"object_name": args.object}
     if args.setting == "paper":
@@ -83,7 +101,7 @@ def train(variant: str, args: argparse.Namespace, seed: int) -> BranchingDQN:
             },
         }
     model = BranchingDQN("MlpPolicy", env, seed=seed, device="cpu", **kwargs, **extra)
-    model.learn(args.steps)
+    model.learn(args.steps, callback=callback)
     env.close()
     return model
 
@@ -128,6 +146,9 @@ def main() -> None:
     parser.add_argument("--object", default="O1")
     parser.add_argument("--eval", type=int, default=200, help="greedy tosses (paper)")
     parser.add_argument("--per-slot", type=int, default=10, help="greedy tosses per slot")
+    parser.add_argument(
+        "--score-at", type=int, nargs="*", default=[], help="also score at these timesteps"
+    )
     args = parser.parse_args()
     if min(args.steps, args.eval, args.per_slot) < 1:
         parser.error("--steps, --eval and --per-slot must be at least 1")
@@ -135,9 +156,18 @@ def main() -> None:
     for variant in args.variants:
         for seed in args.seeds:
             t0 = time.perf_counter()
-            model = train(variant, args, seed)
-            elapsed = time.perf_counter() - t0
+            curve = ScoreAt([t for t in args.score_at if t < args.steps], args, seed)
+            model = train(variant, args, seed, curve)
+            elapsed = time.perf_counter() - t0  # includes the intermediate scoring
             rate, rows = score(model, args, seed)
+            for steps, at_rate, at_rows in curve.curve:
+                print(
+                    json.dumps(
+                        {"variant": variant, "seed": seed, "steps": steps, "in_slot": at_rate}
+                        | {"rows": at_rows, "partial": True}
+                    ),
+                    flush=True,
+                )
             print(
                 json.dumps(
                     {

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from sb3_toss.determinator import EnvironmentOutcome, PolicyScore, score_policy_patterns
+from sb3_toss.errors import UsageError
 from sb3_toss.objects import BoxObject, get_object, nearest_trained
 from sb3_toss.outcome import TossOutcome
 from sb3_toss.patterns import ALL_CPATTERNS, CPattern, scene_for_pattern
@@ -96,7 +97,7 @@ def evaluation_set(
     :param patterns: the C-patterns covered
     """
     if per_pattern < 1:
-        raise ValueError(f"per_pattern={per_pattern} must be at least 1")
+        raise UsageError(f"per_pattern={per_pattern} must be at least 1")
     envs: list[EvalEnvironment] = []
     for pattern in patterns:
         i = ALL_CPATTERNS.index(pattern)
@@ -124,11 +125,11 @@ def check_model(model: Any, source: str = "model") -> None:
 
     act, obs = getattr(model, "action_space", None), getattr(model, "observation_space", None)
     if not isinstance(act, spaces.MultiDiscrete) or tuple(int(n) for n in act.nvec) != ACTION_NVEC:
-        raise ValueError(
+        raise UsageError(
             f"{source}: action space {act} is not MultiDiscrete({list(ACTION_NVEC)}) of Toss-v0"
         )
     if not isinstance(obs, spaces.Box) or obs.shape not in ((4,), (6,)):
-        raise ValueError(
+        raise UsageError(
             f"{source}: observation space {obs} is not Toss-v0's Box of shape (6,) or (4,)"
         )
 
@@ -144,7 +145,7 @@ def load_model(path: str | Path) -> Any:
         model = BranchingDQN.load(path, device="cpu")
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ValueError(f"{path}: not a BranchingDQN model ({first})") from None
+        raise UsageError(f"{path}: not a BranchingDQN model ({first})") from None
     check_model(model, str(path))
     return model
 
@@ -160,7 +161,7 @@ class Tosser:
 
     def __init__(self, models: dict[str, Any]) -> None:
         if not models:
-            raise ValueError("no toss model given")
+            raise UsageError("no toss model given")
         for name, model in models.items():
             get_object(name)
             check_model(model, f"model for {name}")
@@ -211,7 +212,7 @@ class Simulator:
 
     def __init__(self, obj: BoxObject, tosser: Tosser | None, arm: str = "hand") -> None:
         if arm not in ARM_MODELS:
-            raise ValueError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
+            raise UsageError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
         self.obj = obj
         self.world = World(obj)
         self.arm = arm
@@ -241,9 +242,9 @@ class Simulator:
         ``reset=False`` trusts that the placement world already holds ``occupancy``.
         """
         if mode not in ("PP", "PT"):
-            raise ValueError(f"mode {mode!r}: expected 'PP' or 'PT'")
+            raise UsageError(f"mode {mode!r}: expected 'PP' or 'PT'")
         if mode == "PT" and self.tosser is None:
-            raise ValueError("PT needs a toss model")
+            raise UsageError("PT needs a toss model")
         world = self.world if mode == "PP" else self.toss_world
         if reset or world is not self.world:
             neighbours = world.reset(occupancy)
@@ -332,14 +333,14 @@ def run_tasks(
     with more, ``n_jobs`` processes each build their own worlds from ``spec``.
     """
     if n_jobs < 1:
-        raise ValueError(f"n_jobs={n_jobs} must be at least 1")
+        raise UsageError(f"n_jobs={n_jobs} must be at least 1")
     if n_jobs == 1:
         if simulators is None:
-            raise ValueError("run_tasks with n_jobs=1 needs simulators")
+            raise UsageError("run_tasks with n_jobs=1 needs simulators")
         it = (simulators[o](env, mode, seed) for o, env, mode, seed in tasks)
         return list(_progress(it, len(tasks), desc, progress))
     if spec is None:
-        raise ValueError("run_tasks with n_jobs > 1 needs a WorkerSpec")
+        raise UsageError("run_tasks with n_jobs > 1 needs a WorkerSpec")
     with _pool(n_jobs, spec) as pool:
         it = pool.map(_worker_task, tasks, chunksize=4)
         return list(_progress(it, len(tasks), desc, progress))
@@ -418,7 +419,7 @@ def arrangement_trial(
     grid = world.grid
     n_slots = grid.rows * grid.cols
     if not 0 <= n_preplaced < n_slots:
-        raise ValueError(f"n_preplaced={n_preplaced} must be 0 to {n_slots - 1}")
+        raise UsageError(f"n_preplaced={n_preplaced} must be 0 to {n_slots - 1}")
     rng = np.random.default_rng([seed, trial])
     occ = np.zeros((grid.rows, grid.cols), dtype=bool)
     occ.flat[rng.choice(n_slots, size=n_preplaced, replace=False)] = True
@@ -475,16 +476,16 @@ def run_trials(
 ) -> list[dict[str, Any]]:
     """Run ``trials`` arrangement trials; rows of every placement."""
     if trials < 1:
-        raise ValueError(f"trials={trials} must be at least 1")
+        raise UsageError(f"trials={trials} must be at least 1")
     args = [(obj_name, tossed, seed, t) for t in range(trials)]
     if n_jobs == 1:
         if simulator is None:
-            raise ValueError("run_trials with n_jobs=1 needs a simulator")
+            raise UsageError("run_trials with n_jobs=1 needs a simulator")
         it = (arrangement_trial(simulator, tossed, seed, t) for t in range(trials))
         batches = list(_progress(it, trials, desc, progress))
     else:
         if spec is None:
-            raise ValueError("run_trials with n_jobs > 1 needs a WorkerSpec")
+            raise UsageError("run_trials with n_jobs > 1 needs a WorkerSpec")
         with _pool(n_jobs, spec) as pool:
             batches = list(_progress(pool.map(_worker_trial, args), trials, desc, progress))
     return [row for batch in batches for row in batch]

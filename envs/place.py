@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_toss.errors import UsageError
 from sb3_toss.outcome import TossOutcome
 
 from .kinematics import (
@@ -82,9 +83,9 @@ class PlaceSettings:
             "waypoint_step",
         ):
             if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}={getattr(self, name)} must be positive")
+                raise UsageError(f"{name}={getattr(self, name)} must be positive")
         if self.release_gap < 0.0 or self.approach_clearance < 0.0 or self.open_by < 0.0:
-            raise ValueError("release_gap, approach_clearance and open_by must be >= 0")
+            raise UsageError("release_gap, approach_clearance and open_by must be >= 0")
 
 
 # --------------------------------------------------------------------------- inverse kinematics
@@ -309,7 +310,7 @@ def execute_place(
     the retreat and the return, under the same limits as the toss.
     """
     if not isinstance(world.arm, Arm):
-        raise ValueError("a placement needs the full arm: World(..., arm='full')")
+        raise UsageError("a placement needs the full arm: World(..., arm='full')")
     sim, arm, obj, grid = world.sim, world.arm, world.obj, world.grid
     neighbours = neighbours or {}
     dt = sim.timestep

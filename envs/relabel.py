@@ -27,6 +27,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_toss.errors import UsageError
 from sb3_toss.objects import BoxObject
 from sb3_toss.outcome import TossOutcome
 from sb3_toss.reward import RewardConfig, reward_terms
@@ -149,13 +150,13 @@ class RelabelReplayBuffer(ReplayBuffer):
         free_only: bool = False,
     ) -> None:
         if relabeller is None:
-            raise ValueError("RelabelReplayBuffer needs a relabeller (TossEnv.relabeller())")
+            raise UsageError("RelabelReplayBuffer needs a relabeller (TossEnv.relabeller())")
         if not 0.0 <= float(relabel_ratio) <= 1.0:
-            raise ValueError(f"relabel_ratio={relabel_ratio} must be in [0, 1]")
+            raise UsageError(f"relabel_ratio={relabel_ratio} must be in [0, 1]")
         if optimize_memory_usage:
-            raise ValueError("RelabelReplayBuffer keeps next observations: no memory optimising")
+            raise UsageError("RelabelReplayBuffer keeps next observations: no memory optimising")
         if observation_space.shape != (6,):
-            raise ValueError(
+            raise UsageError(
                 f"relabelling needs the target-conditioned observation (6 values), "
                 f"got shape {observation_space.shape}"
             )

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_toss.errors import UsageError
 from sb3_toss.objects import BoxObject
 
 from .robot import Arm, Hand, Robot
@@ -64,7 +65,7 @@ class Grid:
     def slot_center(self, row: int, col: int) -> np.ndarray:
         """World (x, y) of a slot's centre on the shelf."""
         if not (0 <= row < self.rows and 0 <= col < self.cols):
-            raise ValueError(f"slot ({row}, {col}) is outside the {self.rows} x {self.cols} grid")
+            raise UsageError(f"slot ({row}, {col}) is outside the {self.rows} x {self.cols} grid")
         (x0, y0), (px, py) = self.inner_min, self.pitch
         return np.array([x0 + (row + 0.5) * px, y0 + (col + 0.5) * py])
 
@@ -107,7 +108,7 @@ class World:
         max_boxes: int | None = None,
     ) -> None:
         if arm not in ARM_MODELS:
-            raise ValueError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
+            raise UsageError(f"arm={arm!r}: expected one of {', '.join(map(repr, ARM_MODELS))}")
         self.sim = sim or Sim()
         self.obj = obj
         self.arm_model = arm
@@ -158,7 +159,7 @@ class World:
         n_slots = self.grid.rows * self.grid.cols
         if max_boxes is not None:
             if not 0 <= max_boxes <= n_slots:
-                raise ValueError(f"max_boxes={max_boxes} must be 0 to {n_slots}")
+                raise UsageError(f"max_boxes={max_boxes} must be 0 to {n_slots}")
             n_slots = max_boxes
         self.pool = [
             s.create_box(half, self.park_position(i), mass=obj.mass, rgba=BOX_COLOR, ccd=True)
@@ -215,7 +216,7 @@ class World:
         self.occupancy = occ.copy()
         placed: dict[tuple[int, int], int] = {}
         if int(occ.sum()) > len(self.slot_boxes):
-            raise ValueError(
+            raise UsageError(
                 f"{int(occ.sum())} occupied slots: this world has {len(self.slot_boxes)} boxes"
             )
         for i, (r, c) in enumerate(zip(*np.nonzero(occ), strict=True)):

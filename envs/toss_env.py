@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_toss.errors import UsageError
 from sb3_toss.objects import BoxObject, custom_object, get_object
 from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpattern, side_kinds
 from sb3_toss.reward import RewardConfig, reward_terms
@@ -38,7 +39,7 @@ def action_to_angles(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bins -> (start angles, release angles) of joints 2-4 in radians."""
     a = np.asarray(action, dtype=np.int64).reshape(-1)
     if a.shape != (6,) or np.any(a < 0) or np.any(a >= np.asarray(ACTION_NVEC)):
-        raise ValueError(f"action {a.tolist()} is outside MultiDiscrete({list(ACTION_NVEC)})")
+        raise UsageError(f"action {a.tolist()} is outside MultiDiscrete({list(ACTION_NVEC)})")
     deg = np.array(
         [
             lo + (hi - lo) * a[i] / (n - 1)
@@ -144,9 +145,9 @@ class TossEnv(gym.Env):
     ) -> None:
         super().__init__()
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
+            raise UsageError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
         if int(episode_length) < 1:
-            raise ValueError(f"episode_length={episode_length} must be at least 1")
+            raise UsageError(f"episode_length={episode_length} must be at least 1")
         self.obj = custom_object(*size_mm) if size_mm is not None else get_object(object_name)
         self.paper_state = bool(paper_state)
         self.reward_config = reward_config or RewardConfig()
@@ -191,7 +192,7 @@ class TossEnv(gym.Env):
         if pattern is None:
             pattern = allowed[int(rng.integers(len(allowed)))]
         elif pattern not in allowed:
-            raise ValueError(
+            raise UsageError(
                 f"C-pattern {pattern.name} is impossible at slot {slot}: "
                 f"possible there: {', '.join(p.name for p in allowed)}"
             )
@@ -227,9 +228,9 @@ class TossEnv(gym.Env):
         """What :class:`~sb3_toss.envs.relabel.RelabelReplayBuffer` needs to aim this env's
         logged tosses at other slots (target-conditioned observation, eq. 2 reward only)."""
         if self.paper_state:
-            raise ValueError("relabelling needs the target in the observation: paper_state=False")
+            raise UsageError("relabelling needs the target in the observation: paper_state=False")
         if self.reward_config.mode != "main":
-            raise ValueError(
+            raise UsageError(
                 f"relabelling recomputes eq. 2 only, not the {self.reward_config.mode!r} reward"
             )
         return TossRelabeller(self.obj, self.reward_config)

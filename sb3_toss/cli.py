@@ -1,8 +1,9 @@
 """``sb3-toss``: the command line. Parses, validates and calls the pieces.
 
 Each subcommand lives in ``sb3_toss/commands/<name>.py`` with ``register(subparsers)`` and
-``run(args)``. Bad input (a ``ValueError`` or an unreadable file) becomes one line on
-stderr and exit code 2; Ctrl-C exits 130 after the command has saved what it had.
+``run(args)``. Bad input (a :class:`~sb3_toss.errors.UsageError`: a bad argument, setting or
+file) becomes one line on stderr and exit code 2; Ctrl-C exits 130 after the command has
+saved what it had. Any other exception is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -12,11 +13,11 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from sb3_toss.errors import UsageError
+
 COMMANDS = ("demo", "train", "pt_table", "evaluate", "arrange", "render", "tune")
 
-
-class UsageError(ValueError):
-    """Bad input from the user: reported as one line, exit code 2."""
+__all__ = ["UsageError", "build_parser", "main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         result = args.run(args)
-    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except UsageError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"sb3-toss {args.command}: error: {msg}", file=sys.stderr)
         return 2

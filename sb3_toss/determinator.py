@@ -13,14 +13,15 @@ import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from sb3_toss.errors import UsageError
 from sb3_toss.patterns import CPattern, parse_cpattern, policy_name
 
 
 def _number(value: float, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}={value!r} must be a number")
+        raise UsageError(f"{name}={value!r} must be a number")
     if math.isnan(value):
-        raise ValueError(f"{name}=nan is not a measurement")
+        raise UsageError(f"{name}=nan is not a measurement")
     return float(value)
 
 
@@ -32,9 +33,9 @@ def f1_accuracy(distance: float, spacing: float) -> float:
     """
     distance, spacing = _number(distance, "distance"), _number(spacing, "spacing")
     if not (spacing > 0.0 and math.isfinite(spacing)):
-        raise ValueError(f"spacing={spacing} must be positive and finite")
+        raise UsageError(f"spacing={spacing} must be positive and finite")
     if distance < 0.0:
-        raise ValueError(f"distance={distance} must not be negative")
+        raise UsageError(f"distance={distance} must not be negative")
     return max(0.0, 1.0 - distance / spacing)
 
 
@@ -53,7 +54,7 @@ def f2_efficiency(t: float, t_all_pp: float, t_all_pt: float) -> float:
     t_all_pp, t_all_pt = _number(t_all_pp, "t_all_pp"), _number(t_all_pt, "t_all_pt")
     for name, value in (("t", t), ("t_all_pp", t_all_pp), ("t_all_pt", t_all_pt)):
         if not math.isfinite(value):
-            raise ValueError(f"{name}={value} must be finite")
+            raise UsageError(f"{name}={value} must be finite")
     if t_all_pp == t_all_pt:
         return 1.0 if t <= t_all_pt else 0.0
     return min(1.0, max(0.0, (t_all_pp - t) / (t_all_pp - t_all_pt)))
@@ -88,19 +89,19 @@ class EnvironmentOutcome:
         for name in ("pp_distance", "pt_distance"):
             value = _number(getattr(self, name), name)
             if value < 0.0:
-                raise ValueError(
+                raise UsageError(
                     f"{name}={value} of environment {self.env_id} must not be negative"
                 )
             object.__setattr__(self, name, value)
         for name in ("pp_time", "pt_time", "spacing", "pt_repair_time"):
             value = _number(getattr(self, name), name)
             if not math.isfinite(value) or value < 0.0:
-                raise ValueError(
+                raise UsageError(
                     f"{name}={value} of environment {self.env_id} must be finite and >= 0"
                 )
             object.__setattr__(self, name, value)
         if self.spacing == 0.0:
-            raise ValueError(f"spacing=0.0 of environment {self.env_id} must be positive")
+            raise UsageError(f"spacing=0.0 of environment {self.env_id} must be positive")
 
 
 @dataclass(frozen=True)
@@ -137,9 +138,9 @@ def score_policy_patterns(
     :return: one :class:`PolicyScore` per policy, in order
     """
     if not outcomes:
-        raise ValueError("no environment outcomes to score")
+        raise UsageError("no environment outcomes to score")
     if not policies:
-        raise ValueError("no policy patterns to score")
+        raise UsageError("no policy patterns to score")
     scores = []
     for index, tossed in enumerate(policies):
         f1_sum = f2_sum = 0.0
@@ -162,5 +163,5 @@ def best_policy(scores: Sequence[PolicyScore]) -> PolicyScore:
     tosses (equal totals typically mean the extra ranks occur in no environment).
     """
     if not scores:
-        raise ValueError("no policy scores to choose from")
+        raise UsageError("no policy scores to choose from")
     return min(scores, key=lambda s: (-s.total, s.index))

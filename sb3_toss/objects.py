@@ -11,9 +11,21 @@ import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-# A side above this is not a box a 2F-140 (140 mm stroke) picks; it is almost surely a size
-# given in millimetres where metres were expected.
-MAX_SIDE_M = 0.5
+from sb3_toss.errors import UsageError
+
+#: The box sides the world supports, (low, high) in mm, and why:
+#: - depth, the side the fingers close on: the grasp commands an opening from 8 mm below the
+#:   depth to just above it, inside the 2F-140's 140 mm stroke, with room to hold;
+#: - height: grasps are drawn 25 mm to half the height below the top, so a box must be
+#:   taller than 50 mm to have a range of them (60 mm gives 25-30 mm);
+#: - width, along the toss: the 4 rows of slots must lie within a toss's reach from the arm
+#:   (the farthest slot centre of a 200 mm box is 1.03 m from the base).
+#: The catalogue spans 65-200 x 30-100 x 75-157 mm.
+SIZE_LIMITS_MM: dict[str, tuple[float, float]] = {
+    "width": (20.0, 200.0),
+    "depth": (20.0, 130.0),
+    "height": (60.0, 200.0),
+}
 
 # Width x depth x height [mm], paper Sec. IV and V (docs/design.md, section 2).
 _CATALOGUE_MM: dict[str, tuple[float, float, float]] = {
@@ -32,9 +44,9 @@ OBJECT_NAMES = TRAINED + UNKNOWN
 
 def _check_number(value: float, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}={value!r} must be a number")
+        raise UsageError(f"{name}={value!r} must be a number")
     if not math.isfinite(value):
-        raise ValueError(f"{name}={value} must be finite")
+        raise UsageError(f"{name}={value} must be finite")
     return float(value)
 
 
@@ -59,24 +71,26 @@ class BoxObject:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
-            raise ValueError(f"object name {self.name!r} must be a non-empty string")
+            raise UsageError(f"object name {self.name!r} must be a non-empty string")
         if not isinstance(self.category, str) or not self.category.strip():
-            raise ValueError(
+            raise UsageError(
                 f"category {self.category!r} of {self.name!r} must be a non-empty string"
             )
         for side in ("width", "depth", "height"):
             value = _check_number(getattr(self, side), side)
             if value <= 0.0:
-                raise ValueError(f"{side}={value} m of {self.name!r} must be positive")
-            if value > MAX_SIDE_M:
-                raise ValueError(
-                    f"{side}={value} m of {self.name!r} exceeds {MAX_SIDE_M} m "
-                    "(sides are in metres: millimetres given?)"
+                raise UsageError(f"{side}={value} m of {self.name!r} must be positive")
+            low, high = SIZE_LIMITS_MM[side]
+            if not low <= value * 1000.0 <= high:
+                hint = " (sides are in metres: millimetres given?)" if value > 1.0 else ""
+                raise UsageError(
+                    f"{side}={value * 1000.0:g} mm of {self.name!r} is outside the supported "
+                    f"{low:g}-{high:g} mm{hint}"
                 )
             object.__setattr__(self, side, value)
         density = _check_number(self.density, "density")
         if density <= 0.0:
-            raise ValueError(f"density={density} kg/m^3 of {self.name!r} must be positive")
+            raise UsageError(f"density={density} kg/m^3 of {self.name!r} must be positive")
         object.__setattr__(self, "density", density)
 
     @property
@@ -112,7 +126,7 @@ def get_object(name: str) -> BoxObject:
     """
     key = name.strip().upper() if isinstance(name, str) else name
     if key not in _CATALOGUE_MM:
-        raise ValueError(f"unknown object {name!r}: expected one of {', '.join(OBJECT_NAMES)}")
+        raise UsageError(f"unknown object {name!r}: expected one of {', '.join(OBJECT_NAMES)}")
     width, depth, height = (side / 1000.0 for side in _CATALOGUE_MM[key])
     return BoxObject(key, width, depth, height)
 
@@ -138,9 +152,10 @@ def custom_object(
     for side, value in sides.items():
         value = _check_number(value, side)
         if value <= 0.0:
-            raise ValueError(f"{side}={value:g} must be positive")
-        if value > MAX_SIDE_M * 1000.0:
-            raise ValueError(f"{side}={value:g} exceeds {MAX_SIDE_M * 1000.0:g} mm")
+            raise UsageError(f"{side}={value:g} must be positive")
+        low, high = SIZE_LIMITS_MM[side.removesuffix("_mm")]
+        if not low <= value <= high:
+            raise UsageError(f"{side}={value:g} is outside the supported {low:g}-{high:g} mm")
         sides[side] = value
     if name is None:
         name = "custom_{:g}x{:g}x{:g}".format(*sides.values())
@@ -164,11 +179,11 @@ def nearest_trained(obj: BoxObject, trained: Sequence[str] = TRAINED) -> str:
     :param trained: names of the objects that have a model
     """
     if not trained:
-        raise ValueError("no trained objects given")
+        raise UsageError("no trained objects given")
     candidates = [get_object(name) for name in trained]
     same = [c for c in candidates if c.category == obj.category]
     if not same:
-        raise ValueError(
+        raise UsageError(
             f"no trained object of category {obj.category!r} among {', '.join(trained)}"
         )
     # min() keeps the first of equal keys, which gives the documented tie rule.

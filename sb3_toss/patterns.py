@@ -18,6 +18,8 @@ from importlib.resources import files
 
 import numpy as np
 
+from sb3_toss.errors import UsageError
+
 # Order of the four sides everywhere in this module.
 SIDES = ("-row", "+row", "-col", "+col")
 _STEPS = ((-1, 0), (1, 0), (0, -1), (0, 1))
@@ -40,17 +42,17 @@ class CPattern:
         for name in ("n_contacts", "n_fixed", "n_movable"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                raise ValueError(f"{name}={value!r} must be an integer")
+                raise UsageError(f"{name}={value!r} must be an integer")
             object.__setattr__(self, name, int(value))
         c, f, m = self.n_contacts, self.n_fixed, self.n_movable
         if not 1 <= f <= 3:
-            raise ValueError(f"n_fixed={f} must be 1 to 3 (the floor plus at most two walls)")
+            raise UsageError(f"n_fixed={f} must be 1 to 3 (the floor plus at most two walls)")
         if not 0 <= m <= 5 - f:
-            raise ValueError(
+            raise UsageError(
                 f"n_movable={m} must be 0 to {5 - f} when n_fixed={f} (a slot has four sides)"
             )
         if c != f + m:
-            raise ValueError(f"n_contacts={c} must equal n_fixed + n_movable = {f + m}")
+            raise UsageError(f"n_contacts={c} must equal n_fixed + n_movable = {f + m}")
 
     @property
     def name(self) -> str:
@@ -82,7 +84,7 @@ def parse_cpattern(text: str | CPattern) -> CPattern:
         return text
     key = text.strip().upper() if isinstance(text, str) else None
     if key not in _BY_NAME:
-        raise ValueError(f"unknown C-pattern {text!r}: expected one of {', '.join(_BY_NAME)}")
+        raise UsageError(f"unknown C-pattern {text!r}: expected one of {', '.join(_BY_NAME)}")
     return _BY_NAME[key]
 
 
@@ -92,10 +94,10 @@ def parse_cpattern(text: str | CPattern) -> CPattern:
 def _check_grid(occupied: np.ndarray) -> np.ndarray:
     grid = np.asarray(occupied)
     if grid.ndim != 2:
-        raise ValueError(f"occupancy grid of shape {grid.shape} must be 2-D (rows x cols)")
+        raise UsageError(f"occupancy grid of shape {grid.shape} must be 2-D (rows x cols)")
     if grid.shape[0] < 2 or grid.shape[1] < 2:
         # In a single row or column three walls would meet at a slot: not a container grid.
-        raise ValueError(
+        raise UsageError(
             f"occupancy grid of shape {grid.shape} needs at least 2 rows and 2 columns"
         )
     return grid.astype(bool)
@@ -105,9 +107,9 @@ def _check_slot(grid: np.ndarray, row: int, col: int) -> None:
     rows, cols = grid.shape
     for name, value, size in (("row", row, rows), ("col", col, cols)):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise ValueError(f"{name}={value!r} must be an integer")
+            raise UsageError(f"{name}={value!r} must be an integer")
         if not 0 <= value < size:
-            raise ValueError(f"{name}={value} is outside the {rows} x {cols} grid (0..{size - 1})")
+            raise UsageError(f"{name}={value} is outside the {rows} x {cols} grid (0..{size - 1})")
 
 
 def side_kinds(occupied: np.ndarray, row: int, col: int) -> tuple[str, str, str, str]:
@@ -144,7 +146,7 @@ def classify_slot(occupied: np.ndarray, row: int, col: int) -> CPattern:
     """
     kinds = side_kinds(occupied, row, col)
     if np.asarray(occupied, dtype=bool)[row, col]:
-        raise ValueError(f"slot ({row}, {col}) is occupied: only a free slot has a C-pattern")
+        raise UsageError(f"slot ({row}, {col}) is occupied: only a free slot has a C-pattern")
     walls, boxes = kinds.count("wall"), kinds.count("box")
     return _cp(1 + walls, boxes)
 
@@ -178,9 +180,9 @@ def scene_for_pattern(
     pattern = parse_cpattern(pattern)
     for name, value in (("rows", rows), ("cols", cols)):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 2:
-            raise ValueError(f"{name}={value!r} must be an integer of at least 2")
+            raise UsageError(f"{name}={value!r} must be an integer of at least 2")
     if not 0.0 <= fill <= 1.0:
-        raise ValueError(f"fill={fill} must be a probability in [0, 1]")
+        raise UsageError(f"fill={fill} must be a probability in [0, 1]")
     gen = _as_rng(rng)
 
     def n_walls(r: int, c: int) -> int:
@@ -188,7 +190,7 @@ def scene_for_pattern(
 
     slots = [(r, c) for r in range(rows) for c in range(cols) if n_walls(r, c) == pattern.n_walls]
     if not slots:
-        raise ValueError(
+        raise UsageError(
             f"no slot of a {rows} x {cols} grid has {pattern.n_walls} walls, as {pattern} needs"
         )
     row, col = slots[gen.integers(len(slots))]
@@ -249,16 +251,16 @@ def rank_cpatterns(rates: Mapping[CPattern | str, float | None]) -> list[tuple[C
     for key, value in rates.items():
         pattern = parse_cpattern(key)
         if pattern in seen:
-            raise ValueError(f"C-pattern {pattern} is given twice")
+            raise UsageError(f"C-pattern {pattern} is given twice")
         seen.add(pattern)
         if value is None:
             continue
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise ValueError(f"rate {value!r} of {pattern} must be a number or None")
+            raise UsageError(f"rate {value!r} of {pattern} must be a number or None")
         if math.isnan(value):
             continue  # pandas writes unmeasured cells as NaN
         if math.isinf(value):
-            raise ValueError(f"rate {value} of {pattern} must be finite")
+            raise UsageError(f"rate {value} of {pattern} must be finite")
         measured[pattern] = float(value)
     ranks: list[tuple[CPattern, ...]] = []
     for rate in sorted(set(measured.values()), reverse=True):
@@ -282,7 +284,7 @@ def policy_patterns(ranks: Sequence[Sequence[CPattern]]) -> list[frozenset[CPatt
         for pattern in rank:
             pattern = parse_cpattern(pattern)
             if pattern in tossed:
-                raise ValueError(f"C-pattern {pattern} appears in more than one rank")
+                raise UsageError(f"C-pattern {pattern} appears in more than one rank")
             tossed.add(pattern)
         policies.append(frozenset(tossed))
     return policies
@@ -300,10 +302,10 @@ def parse_policy_pattern(text: str, n: int) -> int:
     :param n: number of policy patterns
     """
     if n < 1:
-        raise ValueError(f"n={n} policy patterns: there is always at least P0")
+        raise UsageError(f"n={n} policy patterns: there is always at least P0")
     match = re.fullmatch(r"[Pp](\d+)", text.strip()) if isinstance(text, str) else None
     if match is None or int(match.group(1)) >= n:
-        raise ValueError(f"unknown policy pattern {text!r}: expected P0..P{n - 1}")
+        raise UsageError(f"unknown policy pattern {text!r}: expected P0..P{n - 1}")
     return int(match.group(1))
 
 
@@ -335,13 +337,13 @@ def spearman(a: Sequence[float], b: Sequence[float]) -> float:
     """
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.ndim != 1 or x.shape != y.shape:
-        raise ValueError(
+        raise UsageError(
             f"spearman needs two 1-D samples of equal length, got {x.shape} and {y.shape}"
         )
     if len(x) < 2:
-        raise ValueError(f"spearman needs at least 2 pairs, got {len(x)}")
+        raise UsageError(f"spearman needs at least 2 pairs, got {len(x)}")
     if not (np.isfinite(x).all() and np.isfinite(y).all()):
-        raise ValueError("spearman needs finite values (drop unmeasured patterns first)")
+        raise UsageError("spearman needs finite values (drop unmeasured patterns first)")
     rx, ry = _average_ranks(x), _average_ranks(y)
     dx, dy = rx - rx.mean(), ry - ry.mean()
     denom = math.sqrt(float(dx @ dx) * float(dy @ dy))

@@ -12,6 +12,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
+from sb3_toss.errors import UsageError
 from sb3_toss.outcome import TossOutcome
 
 REWARD_MODES = ("main", "prior")
@@ -64,23 +65,23 @@ class RewardConfig:
                 continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise ValueError(f"{f.name}={value!r} must be a number")
+                raise UsageError(f"{f.name}={value!r} must be a number")
             if not math.isfinite(value):
-                raise ValueError(f"{f.name}={value} must be finite")
+                raise UsageError(f"{f.name}={value} must be finite")
             # Normalise ints and numpy scalars so that to_dict() round-trips plain floats.
             object.__setattr__(self, f.name, float(value))
         for name in _POSITIVE:
             if getattr(self, name) <= 0.0:
-                raise ValueError(f"{name}={getattr(self, name)} must be positive")
+                raise UsageError(f"{name}={getattr(self, name)} must be positive")
         for name in _NON_NEGATIVE:
             if getattr(self, name) < 0.0:
-                raise ValueError(f"{name}={getattr(self, name)} must not be negative")
+                raise UsageError(f"{name}={getattr(self, name)} must not be negative")
         for axis in ("x", "y"):
             low, high = getattr(self, f"d_{axis}_l"), getattr(self, f"d_{axis}_h")
             if low >= high:
-                raise ValueError(f"d_{axis}_l={low} must be below d_{axis}_h={high}")
+                raise UsageError(f"d_{axis}_l={low} must be below d_{axis}_h={high}")
         if self.mode not in REWARD_MODES:
-            raise ValueError(
+            raise UsageError(
                 f"unknown reward mode {self.mode!r}: expected one of {', '.join(REWARD_MODES)}"
             )
 
@@ -107,7 +108,7 @@ def _check_keys(data: dict[str, Any]) -> None:
     known = [f.name for f in dataclasses.fields(RewardConfig)]
     unknown = [key for key in data if key not in known]
     if unknown:
-        raise ValueError(
+        raise UsageError(
             f"unknown RewardConfig key(s) {', '.join(map(str, unknown))}: "
             f"expected some of {', '.join(known)}"
         )
@@ -120,7 +121,7 @@ def _finite_or_inf(value: float, name: str) -> float:
     # +-inf is a legitimate "very far / fell away" measurement; NaN is a simulator bug.
     value = float(value)
     if math.isnan(value):
-        raise ValueError(f"{name}=nan is not a measurement")
+        raise UsageError(f"{name}=nan is not a measurement")
     return value
 
 
@@ -203,7 +204,7 @@ def collision_term(neighbour_contacts: int, wall_contacts: int) -> float:
         ("wall_contacts", wall_contacts),
     ):
         if value < 0:
-            raise ValueError(f"{name}={value} must not be negative")
+            raise UsageError(f"{name}={value} must not be negative")
     return 1.0 - min(neighbour_contacts + wall_contacts, _MAX_COLLISIONS) / _MAX_COLLISIONS
 
 

@@ -16,15 +16,24 @@
 from __future__ import annotations
 
 import json
+import math
+import os
+import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from sb3_toss.errors import UsageError
 from sb3_toss.objects import custom_object, get_object
 from sb3_toss.reward import RewardConfig
 
 STAGES = ("prior", "main")
+#: What a run writes into its folder (``--overwrite`` removes these and nothing else)
+RUN_FILES = (
+    "config.json", "prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "tb",
+    "checkpoint",
+)  # fmt: skip
 
 
 #: The paper's learner (branching heads, gamma 0.8, no relabelling, eq. 1's exploration with
@@ -40,6 +49,71 @@ PAPER_LEARNER: dict[str, Any] = {
 
 
 DEFAULT_RELABEL_RATIO = 0.8
+
+# Settings by the JSON type they take (checked strictly: a bool is not a number, 1e3 is not
+# an integer, "yes" is not a bool), so a hand-edited config fails up front with its name.
+_INTS = (
+    "episodes", "episode_length", "n_envs", "seed", "batch_size", "buffer_size",
+    "learning_starts", "target_update_interval", "gradient_steps", "checkpoint_every",
+)  # fmt: skip
+_FLOATS = (
+    "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
+    "exploration_fraction",
+)  # fmt: skip
+_STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
+_BOOLS = ("paper_state", "dueling")
+# Replay memory per stored toss (observations twice, action, reward, flags, landing) with
+# room to spare; a buffer that would take more than half the machine's memory is refused.
+_BYTES_PER_TRANSITION = 256
+MAX_BATCH_SIZE = 65_536
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_types(config: TrainConfig) -> None:
+    def bad(name: str, what: str) -> UsageError:
+        return UsageError(f"{name}={getattr(config, name)!r} must be {what}")
+
+    for name in _INTS:
+        if not _is_int(getattr(config, name)):
+            raise bad(name, "an integer")
+    if config.prior_episodes is not None and not _is_int(config.prior_episodes):
+        raise bad("prior_episodes", "an integer or null")
+    for name in _FLOATS:
+        value = getattr(config, name)
+        if not _is_number(value) or not math.isfinite(value):
+            raise bad(name, "a finite number")
+    for name in _STRS:
+        if not isinstance(getattr(config, name), str):
+            raise bad(name, "a string")
+    if config.cpattern is not None and not isinstance(config.cpattern, str):
+        raise bad("cpattern", "a C-pattern label or null")
+    for name in _BOOLS:
+        if not isinstance(getattr(config, name), bool):
+            raise bad(name, "true or false")
+    arch = config.net_arch
+    if not isinstance(arch, (list, tuple)) or not all(_is_int(v) and v > 0 for v in arch):
+        raise bad("net_arch", "a list of positive layer sizes")
+    size = config.size_mm
+    if size is not None and (
+        not isinstance(size, (list, tuple)) or len(size) != 3 or not all(map(_is_number, size))
+    ):
+        raise bad("size_mm", "null or [width, depth, height] in mm")
+    if not isinstance(config.reward, (dict, RewardConfig)):
+        raise bad("reward", "an object of reward parameters")
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):  # not a POSIX system: no check
+        return None
 
 
 @dataclass(frozen=True)
@@ -117,6 +191,7 @@ class TrainConfig:
     checkpoint_every: int = 3000
 
     def __post_init__(self) -> None:
+        _check_types(self)
         if self.size_mm is not None:
             object.__setattr__(self, "size_mm", tuple(float(v) for v in self.size_mm))
             custom_object(*self.size_mm)
@@ -129,26 +204,26 @@ class TrainConfig:
             pattern = parse_cpattern(self.cpattern)
             if self.paper_state and pattern.n_walls:
                 # The paper state's one slot is inside the grid: no walls around it.
-                raise ValueError(
+                raise UsageError(
                     f"cpattern={self.cpattern!r} has walls; the paper state's slot has none"
                 )
         if self.arm not in ("hand", "full"):  # the settings of World(arm=...)
-            raise ValueError(f"arm={self.arm!r}: expected 'hand' or 'full'")
+            raise UsageError(f"arm={self.arm!r}: expected 'hand' or 'full'")
         from sb3_toss.bdqn.policies import HEADS
 
         if self.head not in HEADS:
-            raise ValueError(f"head={self.head!r}: expected one of {', '.join(map(repr, HEADS))}")
+            raise UsageError(f"head={self.head!r}: expected one of {', '.join(map(repr, HEADS))}")
         if self.head != "branching" and self.dueling:
-            raise ValueError("dueling=True needs head='branching'")
+            raise UsageError("dueling=True needs head='branching'")
         ratio = self.relabel_ratio
         if ratio is not None and (
             isinstance(ratio, bool)
             or not isinstance(ratio, (int, float))
             or not 0.0 <= ratio <= 1.0
         ):
-            raise ValueError(f"relabel_ratio={ratio!r} must be in [0, 1]")
+            raise UsageError(f"relabel_ratio={ratio!r} must be in [0, 1]")
         if ratio and self.paper_state:
-            raise ValueError(
+            raise UsageError(
                 f"relabel_ratio={self.relabel_ratio} needs the target in the observation: "
                 "paper_state=False"
             )
@@ -164,22 +239,34 @@ class TrainConfig:
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}={value!r} must be a positive integer")
+                raise UsageError(f"{name}={value!r} must be a positive integer")
         if self.prior_episodes is not None and (
             not isinstance(self.prior_episodes, int) or self.prior_episodes < 0
         ):
-            raise ValueError(f"prior_episodes={self.prior_episodes!r} must be 0 or more")
+            raise UsageError(f"prior_episodes={self.prior_episodes!r} must be 0 or more")
+        memory = _physical_memory()
+        if memory and self.buffer_size * _BYTES_PER_TRANSITION > memory // 2:
+            raise UsageError(
+                f"buffer_size={self.buffer_size} needs about "
+                f"{self.buffer_size * _BYTES_PER_TRANSITION / 2**30:.0f} GiB, more than half "
+                f"of this machine's {memory / 2**30:.0f} GiB"
+            )
+        if self.batch_size > min(self.buffer_size, MAX_BATCH_SIZE):
+            raise UsageError(
+                f"batch_size={self.batch_size} must be at most buffer_size={self.buffer_size} "
+                f"and {MAX_BATCH_SIZE}"
+            )
         for name in ("learning_starts", "target_update_interval", "checkpoint_every"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be 0 or more")
+                raise UsageError(f"{name}={getattr(self, name)!r} must be 0 or more")
         if not 0.0 < self.learning_rate < 1.0:
-            raise ValueError(f"learning_rate={self.learning_rate} must be in (0, 1)")
+            raise UsageError(f"learning_rate={self.learning_rate} must be in (0, 1)")
         if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma={self.gamma} must be in [0, 1]")
+            raise UsageError(f"gamma={self.gamma} must be in [0, 1]")
         if not 0.0 < self.exploration_fraction <= 1.0:
-            raise ValueError(f"exploration_fraction={self.exploration_fraction} must be in (0, 1]")
+            raise UsageError(f"exploration_fraction={self.exploration_fraction} must be in (0, 1]")
         if not 0.0 <= self.exploration_final_eps <= self.exploration_initial_eps <= 1.0:
-            raise ValueError(
+            raise UsageError(
                 f"exploration_final_eps={self.exploration_final_eps} and "
                 f"exploration_initial_eps={self.exploration_initial_eps} must satisfy "
                 "0 <= final <= initial <= 1"
@@ -220,7 +307,7 @@ class TrainConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown training setting(s): {', '.join(unknown)}")
+            raise UsageError(f"unknown training setting(s): {', '.join(unknown)}")
         return cls(**data)
 
     def save(self, path: str | Path) -> None:
@@ -233,11 +320,11 @@ class TrainConfig:
         try:
             data = json.loads(path.read_text())
         except FileNotFoundError:
-            raise ValueError(f"config file '{path}' does not exist") from None
+            raise UsageError(f"config file '{path}' does not exist") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"config file '{path}' is not readable JSON: {exc}") from None
+            raise UsageError(f"config file '{path}' is not readable JSON: {exc}") from None
         if not isinstance(data, dict):
-            raise ValueError(f"config file '{path}' must hold a JSON object")
+            raise UsageError(f"config file '{path}' must hold a JSON object")
         return cls.from_dict(data)
 
 
@@ -261,7 +348,15 @@ class _EnvFactory:
         self.kwargs = kwargs
 
     def __call__(self):
+        import multiprocessing
+        import signal
+
         from stable_baselines3.common.monitor import Monitor
+
+        if multiprocessing.parent_process() is not None:
+            # A simulator in a subprocess: Ctrl-C is the main process's to handle (it saves
+            # the checkpoint, then closes us); dying of it first would break the pipes.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
         from sb3_toss.envs.toss_env import TossEnv
 
@@ -323,44 +418,89 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
 
 @dataclass
 class Progress:
-    """What a checkpoint says about where the run stopped."""
+    """What a checkpoint says about where the run stopped.
+
+    :param stage: the stage to continue
+    :param timesteps: tosses of that stage done
+    :param finished: the whole run has finished
+    :param model: the checkpoint's model file (in ``checkpoint/``), if the stage has begun
+    :param replay_buffer: its replay buffer file
+    :param log_bytes: length of ``rewards.csv`` when the checkpoint was taken: rows after
+        it are tosses the checkpoint does not have, removed on resume
+    """
 
     stage: str = "prior"
     timesteps: int = 0
     finished: bool = False
+    model: str | None = None
+    replay_buffer: str | None = None
+    log_bytes: int | None = None
 
     def save(self, path: Path) -> None:
-        path.write_text(json.dumps(asdict(self)) + "\n")
+        # Written whole, then renamed: a kill leaves the old state or the new, never half.
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(asdict(self)) + "\n")
+        os.replace(tmp, path)
 
     @classmethod
     def load(cls, path: Path) -> Progress:
-        return cls(**json.loads(path.read_text()))
+        try:
+            return cls(**json.loads(path.read_text()))
+        except (OSError, UnicodeDecodeError, ValueError, TypeError) as exc:
+            raise UsageError(f"'{path}' is not a run's checkpoint state: {exc}") from None
 
 
 class _Checkpointer:
-    """Saves model, replay buffer and progress into ``run_dir/checkpoint``."""
+    """Saves model, replay buffer and progress into ``run_dir/checkpoint``.
+
+    Each checkpoint's files are named by its timestep and ``state.json``, replaced
+    atomically once they are complete, names the current ones: a run killed at any moment
+    resumes from a whole checkpoint whose toss count matches the log it truncates to.
+    """
 
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir / "checkpoint"
-
-    def save(self, model, stage: str) -> None:
-        self.dir.mkdir(parents=True, exist_ok=True)
-        model.save(self.dir / "model.zip")
-        model.save_replay_buffer(self.dir / "replay_buffer.pkl")
-        Progress(stage=stage, timesteps=int(model.num_timesteps)).save(self.dir / "state.json")
+        self.log = run_dir / "rewards.csv"
 
     @property
-    def state(self) -> Path:
-        self.dir.mkdir(parents=True, exist_ok=True)
+    def state_path(self) -> Path:
         return self.dir / "state.json"
 
-    def clear(self) -> None:
-        for name in ("model.zip", "replay_buffer.pkl"):
-            (self.dir / name).unlink(missing_ok=True)
+    def _log_bytes(self) -> int:
+        return self.log.stat().st_size if self.log.exists() else 0
+
+    def save(self, model, stage: str, reward_log) -> None:
+        reward_log.flush()  # the log holds every toss up to the checkpoint, no more
+        self.dir.mkdir(parents=True, exist_ok=True)
+        steps = int(model.num_timesteps)
+        names = (f"model_{stage}_{steps}_steps.zip", f"replay_buffer_{stage}_{steps}_steps.pkl")
+        model.save(self.dir / names[0])
+        model.save_replay_buffer(self.dir / names[1])
+        Progress(stage, steps, False, *names, self._log_bytes()).save(self.state_path)
+        self._remove_all_but(names)
+
+    def finish_stage(self, next_stage: str | None, stage: str) -> None:
+        """The stage's model is saved: the checkpoint points at the next stage's start."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        progress = Progress(next_stage or stage, 0, next_stage is None, None, None)
+        progress.log_bytes = self._log_bytes()
+        progress.save(self.state_path)
+        self._remove_all_but(())
+
+    def _remove_all_but(self, keep: tuple[str, ...]) -> None:
+        for path in self.dir.iterdir():
+            if path.name not in keep and path.name != "state.json":
+                path.unlink()
 
     def load(self) -> Progress | None:
-        state = self.dir / "state.json"
-        return Progress.load(state) if state.exists() else None
+        """The checkpoint's progress, the reward log cut back to it."""
+        if not self.state_path.exists():
+            return None
+        state = Progress.load(self.state_path)
+        if state.log_bytes is not None and self._log_bytes() > state.log_bytes:
+            with self.log.open("r+b") as f:
+                f.truncate(state.log_bytes)
+        return state
 
 
 def _callbacks(
@@ -375,26 +515,39 @@ def _callbacks(
     from sb3_toss.callbacks import RewardCurveCallback
 
     class _Periodic(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self._last = 0
+        """A checkpoint each time the stage's toss count passes a multiple of the period
+        (the same points whether or not the run was resumed)."""
+
+        def _on_training_start(self) -> None:
+            self._last = self.num_timesteps
 
         def _on_step(self) -> bool:
             every = config.checkpoint_every
-            if every and self.num_timesteps - self._last >= every:
+            if every and self.num_timesteps // every > self._last // every:
                 self._last = self.num_timesteps
-                checkpointer.save(self.model, stage)
+                checkpointer.save(self.model, stage, log)
             return True
 
-    # The reward log is returned too: an interrupted run flushes it before re-raising.
+    # The reward log is returned too: an interrupted run checkpoints it before re-raising.
     log = RewardCurveCallback(run_dir / "rewards.csv", stage=stage)
     return CallbackList([log, _Periodic(), *(extra or [])]), log
+
+
+def check_new_run(run_dir: str | Path) -> None:
+    """Refuse to start a run in a folder that holds one (its log would mix two runs)."""
+    held = [name for name in RUN_FILES if (Path(run_dir) / name).exists()]
+    if held:
+        raise UsageError(
+            f"run folder '{run_dir}' holds a run ({held[0]}): continue it with --resume, "
+            "replace it with --overwrite, or give another --run-dir"
+        )
 
 
 def train(
     config: TrainConfig,
     run_dir: str | Path,
     resume: bool = False,
+    overwrite: bool = False,
     progress_bar: bool = True,
     callback_factory: Callable[[str], list] | None = None,
     verbose: int = 0,
@@ -404,6 +557,8 @@ def train(
     :param config: the run's configuration
     :param run_dir: folder for everything the run writes
     :param resume: continue from ``run_dir/checkpoint`` (replay buffer included)
+    :param overwrite: remove a previous run's files (:data:`RUN_FILES`) first; without it
+        (or ``resume``) a folder holding a run is refused
     :param progress_bar: show SB3's progress bar
     :param callback_factory: extra SB3 callbacks per stage (used by the Optuna objective)
     :param verbose: SB3 verbosity
@@ -413,14 +568,23 @@ def train(
     from sb3_toss.callbacks import plot_reward_curve
 
     run_dir = Path(run_dir)
+    if not resume:
+        if overwrite:
+            for name in RUN_FILES:
+                path = run_dir / name
+                if path.is_dir():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink(missing_ok=True)
+        check_new_run(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir / "config.json")
     checkpointer = _Checkpointer(run_dir)
     state = checkpointer.load() if resume else None
     if resume and state is None:
-        raise ValueError(f"nothing to resume in '{run_dir}': no checkpoint/state.json")
+        raise UsageError(f"nothing to resume in '{run_dir}': no checkpoint/state.json")
     if state is not None and state.finished:
-        raise ValueError(f"nothing to resume in '{run_dir}': the run has finished")
+        raise UsageError(f"nothing to resume in '{run_dir}': the run has finished")
     tb = str(run_dir / "tb")
     stages = [s for s in STAGES if config.stage_timesteps(s) > 0]
     model = None
@@ -431,10 +595,9 @@ def train(
         total = config.stage_timesteps(stage)
         done = 0
         try:
-            saved = checkpointer.dir / "model.zip"
-            if state is not None and state.stage == stage and saved.exists():
-                model = BranchingDQN.load(saved, env=env, device="cpu")
-                model.load_replay_buffer(checkpointer.dir / "replay_buffer.pkl")
+            if state is not None and state.stage == stage and state.model is not None:
+                model = BranchingDQN.load(checkpointer.dir / state.model, env=env, device="cpu")
+                model.load_replay_buffer(checkpointer.dir / state.replay_buffer)
                 done = int(model.num_timesteps)
             else:
                 previous = model
@@ -457,14 +620,11 @@ def train(
                 )
             except BaseException:
                 # Ctrl-C or a crash: keep what the run had, then let the caller report it.
-                reward_log.flush()
-                checkpointer.save(model, stage)
+                checkpointer.save(model, stage, reward_log)
                 raise
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
             # The checkpoint now points at the start of the next stage (or the end).
-            checkpointer.clear()
-            nxt = stages[index + 1] if index + 1 < len(stages) else None
-            Progress(stage=nxt or stage, finished=nxt is None).save(checkpointer.state)
+            checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
         finally:
             env.close()
     if (run_dir / "rewards.csv").exists():

@@ -1,5 +1,6 @@
 """Object catalogue, masses, nearest trained object, custom sizes."""
 
+import numpy as np
 import pytest
 
 from sb3_toss.objects import (
@@ -73,13 +74,43 @@ def test_bad_names_and_sizes():
         custom_object(100, -5, 100)
     with pytest.raises(ValueError, match=r"width_mm=0 must be positive"):
         custom_object(0, 50, 100)
-    with pytest.raises(ValueError, match=r"height_mm=600 exceeds 500 mm"):
+    with pytest.raises(ValueError, match=r"height_mm=600 is outside the supported 60-200 mm"):
         custom_object(100, 50, 600)
     with pytest.raises(ValueError, match=r"height=0\.0 m of 'b' must be positive"):
         BoxObject("b", 0.1, 0.1, 0.0)
-    with pytest.raises(ValueError, match=r"width=116\.0 m of 'b' exceeds 0\.5 m"):
+    with pytest.raises(ValueError, match=r"width=116000 mm of 'b' is outside .* millimetres"):
         BoxObject("b", 116, 0.1, 0.1)
     with pytest.raises(ValueError, match=r"depth=nan must be finite"):
         BoxObject("b", 0.1, float("nan"), 0.1)
     with pytest.raises(ValueError, match=r"density=0\.0 kg/m\^3 of 'b' must be positive"):
         BoxObject("b", 0.1, 0.1, 0.1, density=0)
+
+
+@pytest.mark.parametrize(
+    "size, bad",
+    [
+        ((100, 50, 50), "height_mm=50"),  # no range of grasp heights: NaN observations
+        ((100, 50, 59.9), "height_mm=59.9"),
+        ((100, 50, 200.1), "height_mm=200.1"),
+        ((100, 7, 60), "depth_mm=7"),  # the commanded opening would be negative
+        ((100, 300, 60), "depth_mm=300"),  # wider than the 140 mm stroke
+        ((100, 130.5, 60), "depth_mm=130.5"),
+        ((19, 50, 100), "width_mm=19"),
+        ((201, 50, 100), "width_mm=201"),
+    ],
+)
+def test_sizes_outside_the_supported_limits_are_refused(size, bad):
+    with pytest.raises(ValueError, match=rf"{bad} is outside the supported"):
+        custom_object(*size)
+
+
+@pytest.mark.parametrize("size", [(20, 20, 60), (200, 130, 200), (20, 130, 60)])
+def test_sizes_at_the_limits_give_finite_observations(size):
+    from sb3_toss.envs.toss_env import TossEnv
+
+    env = TossEnv(size_mm=size)
+    obs, _ = env.reset(seed=0)
+    assert np.all(np.isfinite(obs)) and np.all(np.abs(obs) <= 1.0)
+    obs, reward, *_ = env.step(env.action_space.sample())
+    assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+    env.close()

@@ -49,7 +49,23 @@ def test_config_round_trip(tmp_path):
         ({"head": "critic", "dueling": True}, "dueling=True needs head='branching'"),
         ({"relabel_ratio": 1.5}, "relabel_ratio=1.5"),
         ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
-        ({"cpattern": 3}, "unknown C-pattern 3"),
+        ({"cpattern": 3}, "cpattern=3 must be a C-pattern label"),
+        ({"learning_rate": "fast"}, "learning_rate='fast' must be a finite number"),
+        ({"gamma": None}, "gamma=None must be a finite number"),
+        ({"gamma": float("nan")}, "gamma=nan"),
+        ({"net_arch": 5}, "net_arch=5 must be a list"),
+        ({"net_arch": [64, 0]}, "net_arch=\\[64, 0\\]"),
+        ({"reward": 5}, "reward=5 must be an object"),
+        ({"size_mm": [100, 50]}, "size_mm=\\[100, 50\\] must be null or"),
+        ({"paper_state": "no"}, "paper_state='no' must be true or false"),
+        ({"dueling": 1}, "dueling=1 must be true or false"),
+        ({"batch_size": 1e9}, "batch_size=1000000000.0 must be an integer"),
+        ({"batch_size": 10**9, "buffer_size": 10**6}, "batch_size=1000000000 must be at most"),
+        ({"buffer_size": 10**13}, "buffer_size=10000000000000 needs about"),
+        ({"episodes": True}, "episodes=True must be an integer"),
+        ({"seed": "0"}, "seed='0' must be an integer"),
+        ({"prior_episodes": 1.5}, "prior_episodes=1.5 must be an integer or null"),
+        ({"head": 3}, "head=3 must be a string"),
         ({"relabel_ratio": 0.5, "paper_state": True}, "paper_state=False"),
         ({"cpattern": "C9F9M9"}, "unknown C-pattern 'C9F9M9'"),
         ({"cpattern": "C2F2M0", "paper_state": True}, "has walls"),
@@ -133,7 +149,12 @@ def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
     ckpt = tmp_path / "checkpoint"
     state = json.loads((ckpt / "state.json").read_text())
     assert state["stage"] == "main" and state["timesteps"] == 7
-    assert (ckpt / "replay_buffer.pkl").exists()
+    assert state["replay_buffer"] == "replay_buffer_main_7_steps.pkl"
+    assert sorted(p.name for p in ckpt.iterdir()) == [
+        "model_main_7_steps.zip",
+        "replay_buffer_main_7_steps.pkl",
+        "state.json",
+    ]
     assert len(pd.read_csv(tmp_path / "rewards.csv")) == 7
     model = train(config, tmp_path, resume=True, progress_bar=False)
     assert model.num_timesteps == 20
@@ -221,11 +242,12 @@ def test_short_training_beats_random(tmp_path):
         (["--paper-state", "--cpattern", "C1F1M0"], {"relabel": 0.0, "cpattern": "C1F1M0"}),
     ],
 )
-def test_train_flags_set_the_learner(argv, expected):
+def test_train_flags_set_the_learner(argv, expected, tmp_path):
     from sb3_toss.cli import build_parser
     from sb3_toss.commands.train import _config
 
-    config, _ = _config(build_parser().parse_args(["train", *argv]))
+    argv = ["train", *argv, "--run-dir", str(tmp_path / "run")]
+    config, _ = _config(build_parser().parse_args(argv))
     for name, value in expected.items():
         assert getattr(config, name) == value, name
     if "--paper-learner" in argv and "--head" not in argv:

@@ -192,7 +192,7 @@ def test_a_pruned_trial_is_recorded_as_pruned(tmp_path):
     assert 0.0 <= trial.intermediate_values[3] <= 1.0
     assert "success_rate" in trial.user_attrs
     # learn() stopped cleanly: the main stage was cut short, nothing was left as a crash.
-    assert not (Path(trial.user_attrs["run_dir"]) / "checkpoint" / "model.zip").exists()
+    assert not list((Path(trial.user_attrs["run_dir"]) / "checkpoint").glob("*.zip"))
 
 
 # --------------------------------------------------------------------------- studies

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from sb3_toss.determinator import f1_accuracy
+from sb3_toss.errors import UsageError
 from sb3_toss.objects import BoxObject, custom_object, get_object
 from sb3_toss.patterns import ALL_CPATTERNS, side_kinds
 
@@ -94,7 +95,7 @@ def make_cases(
     from sb3_toss.envs.toss_env import draw_grasp
 
     if isinstance(n_cases, bool) or not isinstance(n_cases, int) or n_cases < 1:
-        raise ValueError(f"n_cases={n_cases!r} must be a positive integer")
+        raise UsageError(f"n_cases={n_cases!r} must be a positive integer")
     grid = Grid(obj)
     empty = np.zeros((grid.rows, grid.cols), dtype=bool)
     slots = [(r, c) for r in range(grid.rows) for c in range(grid.cols)]

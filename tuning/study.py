@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import re
 import time
 import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from sb3_toss.errors import UsageError
 from sb3_toss.training import TrainConfig
 
 from .objective import ObjectiveSettings, config_from_params
@@ -71,7 +73,9 @@ def safe_url(url: str) -> str:
 
         return make_url(url).render_as_string(hide_password=True)
     except Exception:
-        return url.split("@")[-1] if "@" in url else url
+        # Malformed: hide whatever stands between a colon and an @, which is where a
+        # password would be.
+        return re.sub(r"(?<=:)[^:/@]+(?=@)", "***", url)
 
 
 def _first_line(exc: BaseException) -> str:
@@ -101,17 +105,17 @@ def open_storage(
 
     _quiet_optuna_warnings()
     if int(heartbeat_interval) < 1:
-        raise ValueError(f"heartbeat interval {heartbeat_interval} must be at least 1 s")
+        raise UsageError(f"heartbeat interval {heartbeat_interval} must be at least 1 s")
     if int(grace_period) <= int(heartbeat_interval):
-        raise ValueError(
+        raise UsageError(
             f"grace period {grace_period} s must be longer than the heartbeat interval "
             f"{heartbeat_interval} s"
         )
     try:
         parsed = make_url(url)
     except ArgumentError:
-        raise ValueError(
-            f"storage '{url}' is not a database URL (expected e.g. sqlite:///study.db or "
+        raise UsageError(
+            f"storage '{safe_url(url)}' is not a database URL (expected e.g. sqlite:///study.db or "
             "postgresql://user:password@host:5432/db)"
         ) from None
     shown = parsed.render_as_string(hide_password=True)
@@ -120,7 +124,7 @@ def open_storage(
         # installs psycopg2. Use whichever is there.
         driver = _postgres_driver()
         if driver is None:
-            raise ValueError(
+            raise UsageError(
                 f"storage '{shown}' needs a PostgreSQL driver: "
                 "pip install 'sb3-toss[postgres]' (psycopg2-binary)"
             )
@@ -152,11 +156,11 @@ def open_storage(
     except Exception as exc:
         kind = type(exc).__name__
         if kind == "NoSuchModuleError":
-            raise ValueError(
+            raise UsageError(
                 f"storage '{shown}': unknown database kind '{parsed.drivername}' "
                 "(use sqlite:/// or postgresql://)"
             ) from None
-        raise ValueError(f"cannot open storage '{shown}': {_first_line(exc)}") from None
+        raise UsageError(f"cannot open storage '{shown}': {_first_line(exc)}") from None
 
 
 def _postgres_driver() -> str | None:
@@ -187,7 +191,7 @@ def make_pruner(kind: str = "median", n_startup_trials: int = 5, n_warmup_steps:
         )
     if kind == "none":
         return optuna.pruners.NopPruner()
-    raise ValueError(f"unknown pruner '{kind}': expected one of {', '.join(PRUNERS)}")
+    raise UsageError(f"unknown pruner '{kind}': expected one of {', '.join(PRUNERS)}")
 
 
 # ------------------------------------------------------------------------------- settings
@@ -258,7 +262,7 @@ def create_or_load_study(
     for key, value in (explicit or {}).items():
         have = _setting_value(loaded, key)
         if have != value:
-            raise ValueError(
+            raise UsageError(
                 f"study '{study_name}' was created with {key}={have!r}, not {value!r}: "
                 "drop the option to join it, or choose a new --study-name"
             )
@@ -279,7 +283,7 @@ def load_study(storage, study_name: str):
     names = [s.study_name for s in optuna.get_all_study_summaries(storage)]
     if study_name not in names:
         known = ", ".join(names) if names else "none"
-        raise ValueError(f"no study named '{study_name}' in this storage (studies there: {known})")
+        raise UsageError(f"no study named '{study_name}' in this storage (studies there: {known})")
     return optuna.load_study(study_name=study_name, storage=storage)
 
 
@@ -368,7 +372,7 @@ def run_workers(spec: WorkerSpec, objective, n_jobs: int = 1) -> None:
     spawned (not forked), so ``objective`` must be picklable.
     """
     if n_jobs < 1:
-        raise ValueError(f"--n-jobs {n_jobs}: must be at least 1")
+        raise UsageError(f"--n-jobs {n_jobs}: must be at least 1")
     if n_jobs == 1:
         run_worker(spec, objective, 0)
         return
@@ -407,7 +411,7 @@ def best_config(study) -> tuple[TrainConfig, Any]:
     """
     completed = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
     if not completed:
-        raise ValueError(f"study '{study.study_name}' has no complete trial yet")
+        raise UsageError(f"study '{study.study_name}' has no complete trial yet")
     best = study.best_trial
     stored = study.user_attrs.get(_SETTINGS_ATTR)
     base = TrainConfig.from_dict(stored["base"]) if stored else TrainConfig()

@@ -19,6 +19,7 @@ from sb3_toss.bdqn.policies import (
     MlpPolicy,
     check_multidiscrete,
 )
+from sb3_toss.errors import UsageError
 
 SelfBranchingDQN = TypeVar("SelfBranchingDQN", bound="BranchingDQN")
 
@@ -143,9 +144,9 @@ class BranchingDQN(DQN):
         _init_setup_model: bool = True,
     ) -> None:
         if td_target not in TD_TARGETS:
-            raise ValueError(f"td_target must be one of {TD_TARGETS}, got {td_target!r}")
+            raise UsageError(f"td_target must be one of {TD_TARGETS}, got {td_target!r}")
         if branch_exploration not in BRANCH_EXPLORATIONS:
-            raise ValueError(
+            raise UsageError(
                 f"branch_exploration must be one of {BRANCH_EXPLORATIONS}, "
                 f"got {branch_exploration!r}"
             )
@@ -195,7 +196,7 @@ class BranchingDQN(DQN):
         self.td_target = td_target
         self.branch_exploration = branch_exploration
         if int(target_candidates) < 1 or int(target_sweeps) < 0:
-            raise ValueError(
+            raise UsageError(
                 f"target_candidates={target_candidates}, target_sweeps={target_sweeps}: "
                 "need target_candidates >= 1, target_sweeps >= 0"
             )

@@ -15,6 +15,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_toss.errors import UsageError
+
 #: Q-head architectures: one independent head per factor, heads that see earlier choices, or
 #: one Q(s, a) that takes the whole action as input
 HEADS = ("branching", "sequential", "critic")
@@ -34,7 +36,7 @@ def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN")
             "Use stable_baselines3.DQN for Discrete actions."
         )
     if len(action_space.nvec.shape) != 1:
-        raise ValueError(
+        raise UsageError(
             f"{owner} needs a MultiDiscrete action space with a 1-D nvec, "
             f"got {action_space!r} with nvec of shape {action_space.nvec.shape}"
         )
@@ -123,19 +125,19 @@ class BranchingQNetwork(BasePolicy):
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         if int(n_critics) < 1:
-            raise ValueError(f"n_critics={n_critics} must be at least 1")
+            raise UsageError(f"n_critics={n_critics} must be at least 1")
         if int(candidates) < 1 or int(sweeps) < 0:
-            raise ValueError(
+            raise UsageError(
                 f"candidates={candidates}, sweeps={sweeps}: need candidates >= 1, sweeps >= 0"
             )
         if prefix_code not in PREFIX_CODES:
-            raise ValueError(
+            raise UsageError(
                 f"prefix_code={prefix_code!r}: expected one of {', '.join(map(repr, PREFIX_CODES))}"
             )
         if head not in HEADS:
-            raise ValueError(f"head={head!r}: expected one of {', '.join(map(repr, HEADS))}")
+            raise UsageError(f"head={head!r}: expected one of {', '.join(map(repr, HEADS))}")
         if head != "branching" and dueling:
-            raise ValueError("dueling aggregation needs head='branching'")
+            raise UsageError("dueling aggregation needs head='branching'")
         super().__init__(
             observation_space,
             action_space,

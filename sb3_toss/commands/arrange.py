@@ -7,14 +7,17 @@ import argparse
 
 from sb3_toss.commands.evaluate import rates_from_table
 from sb3_toss.commands.pt_table import (
+    MAX_TRIALS,
     add_model_options,
     check_jobs,
+    check_output,
     fmt,
     load_tosser,
     model_paths,
     out_path,
     print_table,
 )
+from sb3_toss.errors import UsageError
 
 # The paper's real-robot results (Sec. V): success rate [%], completion time [s] of 8 tasks.
 PAPER_RESULTS = {"P3": (88.0, 112.0), "P6": (86.0, 80.0), "P9": (68.0, 76.0)}
@@ -40,9 +43,11 @@ def run(args: argparse.Namespace) -> int:
     from sb3_toss.objects import get_object
     from sb3_toss.patterns import parse_policy_pattern, policy_patterns, rank_cpatterns
 
-    if args.trials < 1:
-        raise ValueError(f"--trials {args.trials}: must be at least 1")
+    if not 1 <= args.trials <= MAX_TRIALS:
+        raise UsageError(f"--trials {args.trials}: must be 1 to {MAX_TRIALS}")
     check_jobs(args.n_jobs)
+    check_output(args.out, "--out", (".csv",))
+    check_output(args.raw, "--raw", (".csv",))
     obj = get_object(args.object)
     policies = policy_patterns(rank_cpatterns(rates_from_table(args.table)))
     names = args.compare or [args.policy]

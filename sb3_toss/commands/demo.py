@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sb3_toss.errors import UsageError
+
+from .pt_table import check_output
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="toss a few boxes with random actions and save a picture")
@@ -24,8 +28,11 @@ def run(args: argparse.Namespace) -> int:
 
     from sb3_toss.envs.toss_env import TossEnv
 
-    if args.tosses < 1:
-        raise ValueError(f"--tosses {args.tosses}: must be at least 1")
+    if not 1 <= args.tosses <= 1000:
+        raise UsageError(f"--tosses {args.tosses}: must be 1 to 1000")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be 0 or more")
+    check_output(args.out, "--out", (".png",))
     env = TossEnv(object_name=args.object, cpattern=args.cpattern, render_mode="rgb_array")
     try:
         env.reset(seed=args.seed, options=None)

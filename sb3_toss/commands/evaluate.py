@@ -12,14 +12,17 @@ import argparse
 from pathlib import Path
 
 from sb3_toss.commands.pt_table import (
+    MAX_TRIALS,
     add_model_options,
     check_jobs,
+    check_output,
     fmt,
     load_tosser,
     model_paths,
     out_path,
     print_table,
 )
+from sb3_toss.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,10 +58,14 @@ def rates_from_table(text: str) -> dict:
 
     path = Path(text)
     if not path.is_file():
-        raise FileNotFoundError(f"table {text!r} not found (give 'paper' or a pt-table CSV)")
-    frame = pd.read_csv(path)
+        raise UsageError(f"--table {text!r} not found (give 'paper' or a pt-table CSV)")
+    try:
+        frame = pd.read_csv(path)
+    except Exception as exc:  # whatever pandas' parsers and decompressors raise on bad input
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UsageError(f"--table {text!r} is not a readable CSV: {first}") from None
     if not {"pattern", "rate"} <= set(frame.columns):
-        raise ValueError(f"{text}: a rate table needs columns 'pattern' and 'rate'")
+        raise UsageError(f"{text}: a rate table needs columns 'pattern' and 'rate'")
     rates = {}
     for pattern, rate in zip(frame["pattern"], frame["rate"], strict=True):
         rates[parse_cpattern(str(pattern))] = None if pd.isna(rate) else float(rate)
@@ -104,9 +111,12 @@ def run(args: argparse.Namespace) -> int:
     from sb3_toss.objects import get_object
     from sb3_toss.patterns import policy_patterns, rank_cpatterns
 
-    if args.seeds < 1:
-        raise ValueError(f"--seeds {args.seeds}: must be at least 1")
+    if not 1 <= args.seeds <= MAX_TRIALS:
+        raise UsageError(f"--seeds {args.seeds}: must be 1 to {MAX_TRIALS}")
     check_jobs(args.n_jobs)
+    check_output(args.out, "--out", (".csv",))
+    check_output(args.raw, "--raw", (".csv",))
+    check_output(args.plot, "--plot", (".png",))
     obj = get_object(args.object)
     rates = rates_from_table(args.table)
     policies = policy_patterns(rank_cpatterns(rates))

@@ -8,9 +8,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 
+from sb3_toss.errors import UsageError
+
 PT_TABLE_SEED = 7  # environments of pt-table, distinct from the evaluation set's seed
+# Tosses per C-pattern: 10,000 is hours of simulation already; more is a typo.
+MAX_TRIALS = 10_000
 
 
 # --------------------------------------------------------------------------- shared helpers
@@ -48,24 +53,24 @@ def model_paths(args: argparse.Namespace, default_object: str = "O1") -> dict[st
     if args.model is not None:
         name = get_object(getattr(args, "object", None) or default_object).name
         if name not in TRAINED:
-            raise ValueError(f"--model is for a trained object (O1-O3), not {name}")
+            raise UsageError(f"--model is for a trained object (O1-O3), not {name}")
         paths[name] = args.model
     for item in args.models or []:
         if "=" not in item:
-            raise ValueError(f"--models {item!r}: expected OBJ=PATH, e.g. O1=o1.zip")
+            raise UsageError(f"--models {item!r}: expected OBJ=PATH, e.g. O1=o1.zip")
         name, path = item.split("=", 1)
         name = get_object(name).name
         if name not in TRAINED:
-            raise ValueError(f"--models {item!r}: only trained objects (O1-O3) have models")
+            raise UsageError(f"--models {item!r}: only trained objects (O1-O3) have models")
         paths[name] = path
     if not paths:
-        raise ValueError("give a toss model: --model PATH or --models O1=PATH ...")
+        raise UsageError("give a toss model: --model PATH or --models O1=PATH ...")
     return paths
 
 
 def check_jobs(n_jobs: int) -> None:
     if n_jobs < 1:
-        raise ValueError(f"--n-jobs {n_jobs}: must be at least 1")
+        raise UsageError(f"--n-jobs {n_jobs}: must be at least 1")
 
 
 def load_tosser(paths: dict[str, str]):
@@ -75,9 +80,37 @@ def load_tosser(paths: dict[str, str]):
 
 
 def out_path(text: str) -> Path:
+    """An output file checked by :func:`check_output`, its folder made (at write time)."""
     path = Path(text)
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def check_output(
+    text: str | None, flag: str, suffixes: tuple[str, ...] = (), folder: bool = False
+) -> None:
+    """Refuse an output path that cannot be written, before any work starts.
+
+    :param text: the path given (``None``: not given, nothing to check)
+    :param flag: the option, for the message
+    :param suffixes: the endings allowed (lower case, with the dot); empty: any
+    :param folder: the output is a folder rather than a file
+    """
+    if text is None:
+        return
+    path = Path(text)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise UsageError(f"{flag} {text}: must end in {' or '.join(suffixes)}")
+    if path.exists() and path.is_dir() != folder:
+        raise UsageError(f"{flag} {text}: is {'a file' if folder else 'a folder'}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    # A path through a regular file, e.g. notes.txt/out.csv, cannot be created.
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {text}: {str(parent)!r} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {text}: {str(parent)!r} is not writable")
 
 
 def print_table(title: str, columns: list[str], rows: list[list[str]]) -> None:
@@ -178,9 +211,12 @@ def run(args: argparse.Namespace) -> int:
         spearman,
     )
 
-    if args.trials < 1:
-        raise ValueError(f"--trials {args.trials}: must be at least 1")
+    if not 1 <= args.trials <= MAX_TRIALS:
+        raise UsageError(f"--trials {args.trials}: must be 1 to {MAX_TRIALS}")
     check_jobs(args.n_jobs)
+    check_output(args.out, "--out", (".csv",))
+    check_output(args.out2, "--out2", (".csv",))
+    check_output(args.raw, "--raw", (".csv",))
     obj = get_object(args.object)
     objects = [get_object(n).name for n in args.objects] if args.objects else []
     patterns2 = (

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .pt_table import add_arm_option
+from sb3_toss.errors import UsageError
+
+from .pt_table import add_arm_option, check_output
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,10 +30,11 @@ def run(args: argparse.Namespace) -> int:
 
     get_object(args.object)
     parse_cpattern(args.cpattern)
-    if args.fps < 1:
-        raise ValueError(f"--fps {args.fps}: must be at least 1")
-    if not args.out.lower().endswith(".gif"):
-        raise ValueError(f"--out {args.out}: must end in .gif")
+    if not 1 <= args.fps <= 1000:
+        raise UsageError(f"--fps {args.fps}: must be 1 to 1000")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be 0 or more")
+    check_output(args.out, "--out", (".gif",))
 
     from PIL import Image
 

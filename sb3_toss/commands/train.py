@@ -7,7 +7,9 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from .pt_table import add_arm_option
+from sb3_toss.errors import UsageError
+
+from .pt_table import add_arm_option, check_output
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -74,17 +76,35 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="RUN_DIR",
         help="continue an interrupted run from its checkpoint",
     )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run in --run-dir (by default a folder holding a run is refused)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
 
+# Flags that choose what a run trains: a resumed run has them in its config already.
+_RUN_FLAGS = (
+    "object", "size", "episodes", "prior_episodes", "n_envs", "seed", "paper_state",
+    "cpattern", "head", "arm", "config", "run_dir",
+)  # fmt: skip
+
+
 def _config(args: argparse.Namespace):
-    from sb3_toss.training import TrainConfig
+    from sb3_toss.training import TrainConfig, check_new_run
 
     if args.resume is not None:
+        given = [n for n in _RUN_FLAGS if getattr(args, n) not in (None, False)]
+        if args.paper_learner:
+            given.append("paper_learner")
+        if given or args.overwrite:
+            flags = ", ".join("--" + n.replace("_", "-") for n in given or ["overwrite"])
+            raise UsageError(f"--resume continues a run with its own config.json: drop {flags}")
         run_dir = Path(args.resume)
         if not run_dir.is_dir():
-            raise ValueError(f"--resume '{run_dir}': no such run folder")
+            raise UsageError(f"--resume '{run_dir}': no such run folder")
         return TrainConfig.load(run_dir / "config.json"), run_dir
     config = TrainConfig.load(args.config) if args.config else TrainConfig()
     changes = {}
@@ -93,7 +113,7 @@ def _config(args: argparse.Namespace):
     if args.size is not None:
         if any(v <= 0 for v in args.size):
             bad = next(v for v in args.size if v <= 0)
-            raise ValueError(f"--size {bad:g}: box sides must be positive (mm)")
+            raise UsageError(f"--size {bad:g}: box sides must be positive (mm)")
         changes["size_mm"] = tuple(args.size)
     # Flag -> smallest allowed value (paper_state is a switch).
     for name, lowest in (("episodes", 1), ("prior_episodes", 0), ("n_envs", 1), ("seed", 0)):
@@ -101,7 +121,7 @@ def _config(args: argparse.Namespace):
         if value is not None:
             if value < lowest:
                 flag = "--" + name.replace("_", "-")
-                raise ValueError(f"{flag} {value}: must be {lowest} or more")
+                raise UsageError(f"{flag} {value}: must be {lowest} or more")
             changes[name] = value
     if args.paper_learner:
         from sb3_toss.training import PAPER_LEARNER
@@ -117,6 +137,9 @@ def _config(args: argparse.Namespace):
         changes["arm"] = args.arm
     config = replace(config, **changes)
     run_dir = Path(args.run_dir or f"runs/{config.label}-seed{config.seed}")
+    check_output(str(run_dir), "--run-dir", folder=True)
+    if not args.overwrite:
+        check_new_run(run_dir)
     return config, run_dir
 
 
@@ -139,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
             config,
             run_dir,
             resume=args.resume is not None,
+            overwrite=args.overwrite,
             progress_bar=not args.no_progress and sys.stderr.isatty(),
         )
     except KeyboardInterrupt:

@@ -7,6 +7,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from sb3_toss.errors import UsageError
+
 TINY = {"episodes": 10, "prior_episodes": 1, "episode_length": 30}
 
 
@@ -150,7 +152,7 @@ def _positive(args: argparse.Namespace, name: str, minimum: int = 1) -> None:
     value = getattr(args, name)
     if value is not None and value < minimum:
         flag = "--" + name.replace("_", "-")
-        raise ValueError(f"{flag} {value}: must be {'0 or more' if minimum == 0 else 'at least 1'}")
+        raise UsageError(f"{flag} {value}: must be {'0 or more' if minimum == 0 else 'at least 1'}")
 
 
 def _names(args: argparse.Namespace) -> tuple[str, Path, str]:
@@ -251,17 +253,23 @@ def run(args: argparse.Namespace) -> int:
     for name in ("prior_episodes", "eval_every", "n_startup_trials"):
         _positive(args, name, minimum=0)
     if args.best and args.n_trials is not None:
-        raise ValueError("--best reads a study; give it without --n-trials")
+        raise UsageError("--best reads a study; give it without --n-trials")
     if not args.best and args.n_trials is None:
-        raise ValueError("give --n-trials N to run a study, or --best to read one")
+        raise UsageError("give --n-trials N to run a study, or --best to read one")
     if args.n_trials is not None and args.n_trials < 1:
-        raise ValueError(f"--n-trials {args.n_trials}: must be at least 1")
+        raise UsageError(f"--n-trials {args.n_trials}: must be at least 1")
     if args.grace_period <= args.heartbeat_interval:
-        raise ValueError(
+        raise UsageError(
             f"--grace-period {args.grace_period} must be longer than "
             f"--heartbeat-interval {args.heartbeat_interval}"
         )
     study_name, study_dir, url = _names(args)
+    from .pt_table import check_output
+
+    check_output(str(study_dir), "--study-dir", folder=True)
+    check_output(args.output, "--output", (".json",))
+    if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
+        check_output(url.removeprefix("sqlite:///"), "--storage")
     if args.best:
         return _best(args, study_name, study_dir, url)
 
