@@ -479,6 +479,10 @@ class _Checkpointer:
         Progress(stage, steps, False, *names, self._log_bytes()).save(self.state_path)
         self._remove_all_but(names)
 
+    def start(self, stage: str) -> None:
+        """A new run: even a kill before the first checkpoint can be resumed."""
+        self.finish_stage(stage, stage)
+
     def finish_stage(self, next_stage: str | None, stage: str) -> None:
         """The stage's model is saved: the checkpoint points at the next stage's start."""
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -587,6 +591,8 @@ def train(
         raise UsageError(f"nothing to resume in '{run_dir}': the run has finished")
     tb = str(run_dir / "tb")
     stages = [s for s in STAGES if config.stage_timesteps(s) > 0]
+    if state is None:
+        checkpointer.start(stages[0])
     model = None
     for index, stage in enumerate(stages):
         if state is not None and STAGES.index(stage) < STAGES.index(state.stage):

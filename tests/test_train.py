@@ -252,3 +252,50 @@ def test_train_flags_set_the_learner(argv, expected, tmp_path):
         assert getattr(config, name) == value, name
     if "--paper-learner" in argv and "--head" not in argv:
         assert config.branch_exploration == "joint" and config.exploration_fraction == 1.0
+
+
+@pytest.mark.slow
+def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path):
+    """SIGKILL four times, --resume each time: the log holds every toss of both stages
+    exactly once, in order, and matches the model's toss count. Two kills come at random
+    moments, two just after the log was written past the last checkpoint (every 400
+    tosses; the log is written every 300), where only cutting it back keeps it right."""
+    import signal
+    import time
+
+    config = replace(TINY, episodes=150, prior_episodes=10, checkpoint_every=400)
+    config.save(tmp_path / "config.json")
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(tmp_path / "config.json"), "--run-dir", str(run)]
+    rng = np.random.default_rng(0)
+
+    def log_ahead_of_checkpoint() -> bool:
+        try:
+            state = json.loads((run / "checkpoint" / "state.json").read_text())
+            return (run / "rewards.csv").stat().st_size > state["log_bytes"]
+        except (OSError, ValueError, KeyError):
+            return False
+
+    for kill in range(4):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sb3_toss.cli", *argv, "--no-progress"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        if kill % 2 == 0:
+            while not (run / "rewards.csv").exists() and proc.poll() is None:
+                time.sleep(0.05)  # wait out the imports: kill while it tosses
+            time.sleep(rng.uniform(0.5, 3.0))
+        else:
+            while not log_ahead_of_checkpoint() and proc.poll() is None:
+                time.sleep(0.01)
+        assert proc.poll() is None, "the run ended before it was killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        argv = ["train", "--resume", str(run)]
+    out = _cli(*argv, "--no-progress")
+    assert out.returncode == 0, out.stderr
+    log = pd.read_csv(run / "rewards.csv")
+    for stage, total in (("prior", 100), ("main", 1500)):
+        assert log.loc[log["stage"] == stage, "timestep"].tolist() == list(range(1, total + 1))
+    assert BranchingDQN.load(run / "model.zip").num_timesteps == 1500
