@@ -27,7 +27,6 @@ import multiprocessing
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -134,22 +133,6 @@ def check_model(model: Any, source: str = "model") -> None:
         )
 
 
-def load_model(path: str | Path) -> Any:
-    """Load a BranchingDQN ``.zip`` and check it was trained on Toss-v0."""
-    from sb3_toss.bdqn import BranchingDQN
-
-    path = Path(path)
-    if not path.is_file() and not path.with_suffix(".zip").is_file():
-        raise FileNotFoundError(f"model file {str(path)!r} not found")
-    try:
-        model = BranchingDQN.load(path, device="cpu")
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UsageError(f"{path}: not a BranchingDQN model ({first})") from None
-    check_model(model, str(path))
-    return model
-
-
 class Tosser:
     """The PT executor's brain: asks a trained model for the joint angles of a toss.
 
@@ -168,8 +151,9 @@ class Tosser:
         self.models = {name.upper(): model for name, model in models.items()}
 
     @classmethod
-    def from_paths(cls, paths: dict[str, str]) -> Tosser:
-        return cls({name: load_model(path) for name, path in paths.items()})
+    def from_paths(cls, paths: dict[str, str], loader: Callable[[str], Any]) -> Tosser:
+        """Models loaded by ``loader`` (path -> object with SB3's ``predict``)."""
+        return cls({name: loader(path) for name, path in paths.items()})
 
     def model_for(self, obj: BoxObject) -> tuple[str, Any]:
         """(trained object name, model) used to toss ``obj``."""
@@ -272,18 +256,23 @@ class Simulator:
 
 @dataclass(frozen=True)
 class WorkerSpec:
-    """What a worker process needs to build its own simulators: model paths per object and
+    """What a worker process needs to build its own simulators: model paths per object, the
+    function that loads them (picklable: a module-level function or a partial of one) and
     the toss's robot (see :class:`Simulator`)."""
 
     model_paths: dict[str, str]
     arm: str = "hand"
+    loader: Callable[[str], Any] | None = None
 
 
 _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(spec: WorkerSpec) -> None:
-    _WORKER["tosser"] = Tosser.from_paths(spec.model_paths) if spec.model_paths else None
+    if spec.model_paths and spec.loader is None:
+        raise UsageError("a WorkerSpec with model paths needs a loader")
+    tosser = Tosser.from_paths(spec.model_paths, spec.loader) if spec.model_paths else None
+    _WORKER["tosser"] = tosser
     _WORKER["arm"] = spec.arm
     _WORKER["sims"] = {}
 

@@ -388,7 +388,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
             },
         }
 
-    return BranchingDQN(
+    model = BranchingDQN(
         "MlpPolicy",
         env,
         learning_rate=config.learning_rate,
@@ -414,6 +414,16 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         device="cpu",
         **buffer,
     )
+    # Saved with the model (plain JSON), so a model given for the wrong box is refused.
+    obj = (
+        custom_object(*config.size_mm)
+        if config.size_mm is not None
+        else get_object(config.object_name)
+    )
+    from sb3_toss.models import TOSS_OBJECT
+
+    setattr(model, TOSS_OBJECT, {"name": obj.name, "size_mm": [round(v, 3) for v in obj.size_mm]})
+    return model
 
 
 @dataclass
@@ -470,12 +480,14 @@ class _Checkpointer:
         return self.log.stat().st_size if self.log.exists() else 0
 
     def save(self, model, stage: str, reward_log) -> None:
+        from sb3_toss.models import save_buffer
+
         reward_log.flush()  # the log holds every toss up to the checkpoint, no more
         self.dir.mkdir(parents=True, exist_ok=True)
         steps = int(model.num_timesteps)
-        names = (f"model_{stage}_{steps}_steps.zip", f"replay_buffer_{stage}_{steps}_steps.pkl")
+        names = (f"model_{stage}_{steps}_steps.zip", f"replay_buffer_{stage}_{steps}_steps.npz")
         model.save(self.dir / names[0])
-        model.save_replay_buffer(self.dir / names[1])
+        save_buffer(model.replay_buffer, self.dir / names[1])
         Progress(stage, steps, False, *names, self._log_bytes()).save(self.state_path)
         self._remove_all_but(names)
 
@@ -568,8 +580,8 @@ def train(
     :param verbose: SB3 verbosity
     :return: the trained :class:`~sb3_toss.bdqn.BranchingDQN`
     """
-    from sb3_toss.bdqn import BranchingDQN
     from sb3_toss.callbacks import plot_reward_curve
+    from sb3_toss.models import load_buffer, restore
 
     run_dir = Path(run_dir)
     if not resume:
@@ -601,18 +613,18 @@ def train(
         total = config.stage_timesteps(stage)
         done = 0
         try:
+            previous = model
+            model = build_model(config, env, tensorboard_log=tb, stage=stage)
             if state is not None and state.stage == stage and state.model is not None:
-                model = BranchingDQN.load(checkpointer.dir / state.model, env=env, device="cpu")
-                model.load_replay_buffer(checkpointer.dir / state.replay_buffer)
+                # Nothing in the checkpoint is unpickled (sb3_toss.models).
+                restore(model, checkpointer.dir / state.model)
+                load_buffer(model.replay_buffer, checkpointer.dir / state.replay_buffer)
                 done = int(model.num_timesteps)
-            else:
-                previous = model
-                model = build_model(config, env, tensorboard_log=tb, stage=stage)
-                if previous is None and stage == "main" and (run_dir / "prior.zip").exists():
-                    previous = BranchingDQN.load(run_dir / "prior.zip", device="cpu")
-                if previous is not None:
-                    # The main stage starts from the prior-knowledge weights (paper III).
-                    model.set_parameters(previous.get_parameters(), exact_match=True)
+            elif previous is not None:
+                # The main stage starts from the prior-knowledge weights (paper III).
+                model.set_parameters(previous.get_parameters(), exact_match=True)
+            elif stage == "main" and (run_dir / "prior.zip").exists():
+                model.set_parameters(str(run_dir / "prior.zip"), exact_match=True, device="cpu")
             state = None
             extra = callback_factory(stage) if callback_factory else None
             callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)

@@ -149,10 +149,10 @@ def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
     ckpt = tmp_path / "checkpoint"
     state = json.loads((ckpt / "state.json").read_text())
     assert state["stage"] == "main" and state["timesteps"] == 7
-    assert state["replay_buffer"] == "replay_buffer_main_7_steps.pkl"
+    assert state["replay_buffer"] == "replay_buffer_main_7_steps.npz"
     assert sorted(p.name for p in ckpt.iterdir()) == [
         "model_main_7_steps.zip",
-        "replay_buffer_main_7_steps.pkl",
+        "replay_buffer_main_7_steps.npz",
         "state.json",
     ]
     assert len(pd.read_csv(tmp_path / "rewards.csv")) == 7

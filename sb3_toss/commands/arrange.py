@@ -16,6 +16,7 @@ from sb3_toss.commands.pt_table import (
     model_paths,
     out_path,
     print_table,
+    worker_spec,
 )
 from sb3_toss.errors import UsageError
 
@@ -39,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from sb3_toss.envs.arrangement import Simulator, WorkerSpec, run_trials
+    from sb3_toss.envs.arrangement import Simulator, run_trials
     from sb3_toss.objects import get_object
     from sb3_toss.patterns import parse_policy_pattern, policy_patterns, rank_cpatterns
 
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     indices = [parse_policy_pattern(n, len(policies)) for n in names]
     chosen = [(f"P{i}", policies[i]) for i in indices]
     paths = model_paths(args)
-    tosser = load_tosser(paths)
+    tosser = load_tosser(paths, args)
 
     sim = Simulator(obj, tosser, args.arm) if args.n_jobs == 1 else None
     placements = []
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                 args.trials,
                 args.seed,
                 simulator=sim,
-                spec=WorkerSpec(paths, args.arm),
+                spec=worker_spec(paths, args),
                 n_jobs=args.n_jobs,
                 progress=not args.no_progress,
                 desc=f"arranging {name}",

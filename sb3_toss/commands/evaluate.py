@@ -21,6 +21,7 @@ from sb3_toss.commands.pt_table import (
     model_paths,
     out_path,
     print_table,
+    worker_spec,
 )
 from sb3_toss.errors import UsageError
 
@@ -102,7 +103,6 @@ def run(args: argparse.Namespace) -> int:
     from sb3_toss.determinator import best_policy
     from sb3_toss.envs.arrangement import (
         Simulator,
-        WorkerSpec,
         evaluate_policy_patterns,
         evaluation_set,
         outcome_row,
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     rates = rates_from_table(args.table)
     policies = policy_patterns(rank_cpatterns(rates))
     paths = model_paths(args)
-    tosser = load_tosser(paths)
+    tosser = load_tosser(paths, args)
 
     envs = evaluation_set(obj)
     seeds = list(range(args.seeds))
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
             policies,
             Grid(obj).spacing,
             {obj.name: sim} if sim else None,
-            WorkerSpec(paths, args.arm),
+            worker_spec(paths, args),
             args.n_jobs,
             not args.no_progress,
             args.retry_failed,

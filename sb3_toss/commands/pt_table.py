@@ -30,6 +30,7 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
         metavar="OBJ=PATH",
         help="one model per trained object, e.g. O1=o1.zip O2=o2.zip O3=o3.zip",
     )
+    add_trust_option(p)
     p.add_argument("--n-jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -38,6 +39,30 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
         "robot of the tosses: the fast hand alone (default) or the full arm; placements "
         "always use the full arm",
     )
+
+
+def add_trust_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="load models with SB3's full loader, which runs code pickled in the file (only "
+        "for files you trust; by default nothing in a model file is unpickled)",
+    )
+
+
+def model_loader(args: argparse.Namespace):
+    """The picklable path -> model function for this command's ``--trust-model``."""
+    import functools
+
+    from sb3_toss.models import load_toss_model
+
+    return functools.partial(load_toss_model, trusted=bool(args.trust_model))
+
+
+def worker_spec(paths: dict[str, str], args: argparse.Namespace):
+    from sb3_toss.envs.arrangement import WorkerSpec
+
+    return WorkerSpec(paths, args.arm, model_loader(args))
 
 
 def add_arm_option(p: argparse.ArgumentParser, help: str, default: str | None = "hand") -> None:
@@ -73,10 +98,15 @@ def check_jobs(n_jobs: int) -> None:
         raise UsageError(f"--n-jobs {n_jobs}: must be at least 1")
 
 
-def load_tosser(paths: dict[str, str]):
+def load_tosser(paths: dict[str, str], args: argparse.Namespace):
+    """The models, each checked to be for the object it is given for."""
     from sb3_toss.envs.arrangement import Tosser
+    from sb3_toss.models import check_trained_object
 
-    return Tosser.from_paths(paths)
+    tosser = Tosser.from_paths(paths, model_loader(args))
+    for name, model in tosser.models.items():
+        check_trained_object(model, name, paths[name])
+    return tosser
 
 
 def out_path(text: str) -> Path:
@@ -175,10 +205,8 @@ def _measure(obj_names, patterns, trials, args, tosser, paths):
     sims = None
     if args.n_jobs == 1:
         sims = {name: Simulator(get_object(name), tosser, args.arm) for name in obj_names}
-    from sb3_toss.envs.arrangement import WorkerSpec
-
     outcomes = run_tasks(
-        tasks, sims, WorkerSpec(paths, args.arm), args.n_jobs, not args.no_progress, "tossing"
+        tasks, sims, worker_spec(paths, args), args.n_jobs, not args.no_progress, "tossing"
     )
     if sims:
         for s in sims.values():
@@ -225,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
         else [parse_cpattern(p) for p in ("C4F2M2", "C5F3M2", "C3F1M2")]
     )
     paths = model_paths(args)
-    tosser = load_tosser(paths)
+    tosser = load_tosser(paths, args)
 
     rates, raw = _measure([obj.name], ALL_CPATTERNS, args.trials, args, tosser, paths)
     paper = paper_table()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from sb3_toss.errors import UsageError
 
-from .pt_table import add_arm_option, check_output
+from .pt_table import add_arm_option, add_trust_option, check_output, model_loader
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,6 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fps", type=int, default=20, help="frames per second of simulated time")
     p.add_argument("--out", default="toss.gif", help="output GIF")
+    add_trust_option(p)
     add_arm_option(
         p, "robot to watch: the full arm (default) or the fast toss's hand alone", "full"
     )
@@ -45,10 +46,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         obs, info = env.reset(seed=args.seed)
         if args.model is not None:
-            from sb3_toss.envs.arrangement import check_model, load_model
+            from sb3_toss.envs.arrangement import check_model
+            from sb3_toss.models import check_trained_object
 
-            model = load_model(args.model)
+            model = model_loader(args)(args.model)
             check_model(model, args.model)
+            check_trained_object(model, env.obj.name, args.model)
             action, _ = model.predict(obs, deterministic=True)
         else:
             env.action_space.seed(args.seed)

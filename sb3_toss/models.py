@@ -1,0 +1,189 @@
+"""Toss models on disk: loaded without unpickling anything, unless the file is trusted.
+
+SB3's ``BranchingDQN.load`` (like every SB3 ``load``) unpickles entries of the ``.zip``'s
+``data`` file (the policy class, spaces, schedules, replay-buffer class): a crafted file
+runs code as it loads. What acting and resuming need is plain data, so
+:func:`load_toss_model` reads only that: the JSON fields, the weights through
+``torch.load(weights_only=True)`` (SB3's ``set_parameters``), and Toss-v0's spaces rebuilt
+from their recorded shape. Replay buffers are saved as NumPy arrays (:func:`save_buffer`),
+read back with ``allow_pickle=False``. ``trusted=True`` (``--trust-model`` on the command
+line) gives SB3's full load, for models of other shapes from a source you trust.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_toss.errors import UsageError
+
+#: The attribute, saved with a model sb3-toss trains, that names the box it was trained on
+TOSS_OBJECT = "toss_object"
+
+# Constructor settings read back from the JSON (all plain numbers and strings).
+_SETTINGS = (
+    "learning_rate", "gamma", "batch_size", "learning_starts", "tau", "target_update_interval",
+    "exploration_initial_eps", "exploration_final_eps", "exploration_fraction",
+    "max_grad_norm", "td_target", "branch_exploration", "target_candidates", "target_sweeps",
+    "gradient_steps", "seed",
+)  # fmt: skip
+# Counters a resumed run continues from.
+_COUNTERS = (
+    "num_timesteps", "_total_timesteps", "_n_updates", "_n_calls", "_episode_num",
+    "exploration_rate", "_current_progress_remaining", TOSS_OBJECT,
+)  # fmt: skip
+# What reading a damaged or crafted archive's weights raises (torch refuses pickled code).
+_UNREADABLE = (
+    pickle.UnpicklingError, RuntimeError, ValueError, TypeError, KeyError, EOFError, OSError,
+    zipfile.BadZipFile,
+)  # fmt: skip
+_POLICY_KWARGS = ("net_arch", "dueling", "head", "candidates", "sweeps", "n_critics")
+
+
+def read_data(path: str | Path) -> dict[str, Any]:
+    """The plain JSON fields of an SB3 ``.zip`` (pickled entries left out, never run)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"model file {str(path)!r} not found")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise UsageError(f"{path}: not an SB3 model ({_first_line(exc)})") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path}: not an SB3 model (its data is not an object)")
+    return {k: v for k, v in data.items() if not (isinstance(v, dict) and ":serialized:" in v)}
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _toss_spaces(path: Path) -> tuple[Any, Any]:
+    """Toss-v0's spaces, checked against what the file records of them."""
+    from gymnasium import spaces
+
+    from sb3_toss.envs.toss_env import ACTION_NVEC
+
+    with zipfile.ZipFile(path) as archive:
+        raw = json.loads(archive.read("data"))
+    obs, act = raw.get("observation_space"), raw.get("action_space")
+    shape = obs.get("_shape") if isinstance(obs, dict) else None
+    nvec = act.get("nvec") if isinstance(act, dict) else None
+    if shape not in ([4], [6]):
+        raise UsageError(f"{path}: observation shape {shape} is not Toss-v0's (6,) or (4,)")
+    try:
+        nvec = tuple(int(v) for v in str(nvec).strip("[]").split())
+    except ValueError:
+        nvec = None
+    if nvec != ACTION_NVEC:
+        raise UsageError(f"{path}: action space {nvec} is not MultiDiscrete{list(ACTION_NVEC)}")
+    return (
+        spaces.Box(-1.0, 1.0, shape=tuple(shape), dtype=np.float32),
+        spaces.MultiDiscrete(list(ACTION_NVEC)),
+    )
+
+
+def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu") -> Any:
+    """A BranchingDQN trained on Toss-v0, ready to act (``predict``).
+
+    :param path: the ``.zip``
+    :param trusted: SB3's full load, which unpickles (runs) code in the file
+    :param device: torch device
+    """
+    from sb3_toss.bdqn import BranchingDQN
+
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"model file {str(path)!r} not found")
+    if trusted:
+        try:
+            return BranchingDQN.load(path, device=device)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
+            raise UsageError(f"{path}: not a BranchingDQN model ({_first_line(exc)})") from None
+    data = read_data(path)
+    observation_space, action_space = _toss_spaces(path)
+    kwargs = data.get("policy_kwargs") or {}
+    if not isinstance(kwargs, dict) or not set(kwargs) <= set(_POLICY_KWARGS):
+        raise UsageError(
+            f"{path}: policy settings {kwargs!r} are not BranchingDQN's "
+            "(load it with --trust-model if you trust the file)"
+        )
+    model = BranchingDQN(
+        "MlpPolicy",
+        None,
+        policy_kwargs=kwargs,
+        device=device,
+        _init_setup_model=False,
+        **{k: data[k] for k in _SETTINGS if k in data},
+    )
+    model.observation_space, model.action_space, model.n_envs = observation_space, action_space, 1
+    model.buffer_size = 1  # acting needs no replay memory
+    try:
+        model._setup_model()
+    except (TypeError, ValueError) as exc:  # settings our policy does not take
+        raise UsageError(f"{path}: not a BranchingDQN toss model ({_first_line(exc)})") from None
+    try:
+        restore(model, path, data)
+    except _UNREADABLE as exc:
+        raise UsageError(f"{path}: not a BranchingDQN toss model ({_first_line(exc)})") from None
+    return model
+
+
+def restore(model: Any, path: str | Path, data: dict[str, Any] | None = None) -> None:
+    """Weights, optimizer state and counters of a saved model into ``model`` (built with the
+    same settings), with nothing unpickled."""
+    data = read_data(path) if data is None else data
+    model.set_parameters(str(path), exact_match=True, device=model.device)
+    for key in _COUNTERS:
+        if key in data:
+            setattr(model, key, data[key])
+
+
+def check_trained_object(model: Any, name: str, source: str) -> None:
+    """Refuse a model recorded as trained on another object than the one it tosses."""
+    record = getattr(model, TOSS_OBJECT, None)
+    if isinstance(record, dict) and record.get("name") not in (None, name):
+        raise UsageError(
+            f"{source} was trained for {record['name']}, not {name} (give it as "
+            f"--models {record['name']}=PATH, or train one for {name})"
+        )
+
+
+def save_buffer(buffer: Any, path: str | Path) -> None:
+    """A replay buffer's arrays and position as ``.npz`` (no pickle; see :func:`load_buffer`)."""
+    path = Path(path)
+    arrays = {k: v for k, v in vars(buffer).items() if isinstance(v, np.ndarray)}
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        np.savez(f, _pos=np.int64(buffer.pos), _full=np.bool_(buffer.full), **arrays)
+    os.replace(tmp, path)
+
+
+def load_buffer(buffer: Any, path: str | Path) -> None:
+    """Fill ``buffer`` (built like the saved one) from :func:`save_buffer`'s file."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as saved:
+            for key in saved.files:
+                if key.startswith("_"):
+                    continue
+                mine = getattr(buffer, key, None)
+                value = saved[key]
+                if not isinstance(mine, np.ndarray) or mine.shape != value.shape:
+                    raise UsageError(
+                        f"{path}: array {key} {value.shape} does not fit this run's buffer"
+                    )
+                setattr(buffer, key, value.astype(mine.dtype, copy=False))
+            buffer.pos, buffer.full = int(saved["_pos"]), bool(saved["_full"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, UsageError):
+            raise
+        raise UsageError(f"{path}: not a saved replay buffer ({_first_line(exc)})") from None
