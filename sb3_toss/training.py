@@ -549,6 +549,17 @@ def _callbacks(
     return CallbackList([log, _Periodic(), *(extra or [])]), log
 
 
+def _close(env) -> None:
+    """Close a VecEnv, also after Ctrl-C cut a step short: SB3's SubprocVecEnv then waits
+    for one reply per simulator, and one already received would never come (a hang)."""
+    if getattr(env, "waiting", False):
+        for remote in env.remotes:
+            if remote.poll(10.0):  # the step in flight finishes and replies
+                remote.recv()
+        env.waiting = False
+    env.close()
+
+
 def check_new_run(run_dir: str | Path) -> None:
     """Refuse to start a run in a folder that holds one (its log would mix two runs)."""
     held = [name for name in RUN_FILES if (Path(run_dir) / name).exists()]
@@ -644,7 +655,7 @@ def train(
             # The checkpoint now points at the start of the next stage (or the end).
             checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
         finally:
-            env.close()
+            _close(env)
     if (run_dir / "rewards.csv").exists():
         plot_reward_curve(
             run_dir / "rewards.csv", run_dir / "reward_curve.png", title=f"{config.label}"

@@ -299,3 +299,32 @@ def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path):
     for stage, total in (("prior", 100), ("main", 1500)):
         assert log.loc[log["stage"] == stage, "timestep"].tolist() == list(range(1, total + 1))
     assert BranchingDQN.load(run / "model.zip").num_timesteps == 1500
+
+
+@pytest.mark.slow
+def test_ctrl_c_with_two_envs_exits_130_with_the_resume_hint(tmp_path):
+    """Ctrl-C reaches the whole process group, simulators included: the main process
+    saves the checkpoint and exits 130 with two lines, no traceback from the workers."""
+    import os
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sb3_toss.cli", "train", "--n-envs", "2", "--episodes", "300"]
+        + ["--run-dir", str(run), "--no-progress"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    while not (run / "rewards.csv").exists() and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and "--resume" in lines[0] and "Traceback" not in err, err
+    state = json.loads((run / "checkpoint" / "state.json").read_text())
+    assert state["timesteps"] > 0 and (run / "checkpoint" / state["model"]).exists()
