@@ -23,7 +23,7 @@ import numpy as np
 import torch as th
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
-from sb3_toss import BranchingDQN
+from sb3_toss.models import load_toss_model
 from sb3_toss.patterns import classify_slot
 
 
@@ -64,7 +64,7 @@ def main() -> None:
         kwargs["object_name"] = args.object or config.get("object_name", "O1")
     try:
         env = gym.make("sb3_toss/Toss-v0", **kwargs).unwrapped
-        model = BranchingDQN.load(path, device="cpu")
+        model = load_toss_model(path)  # nothing in the file is unpickled
     except (ValueError, KeyError, OSError) as exc:  # a bad object or a file that is no model
         parser.error(f"{path}: {exc}")
     t0 = time.perf_counter()

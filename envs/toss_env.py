@@ -123,13 +123,17 @@ class TossEnv(gym.Env):
     :param cpattern: always use this C-pattern (label) instead of a random mix
     :param reward_config: reward weights and thresholds
     :param episode_length: tosses per episode (truncation), 30 in the paper
-    :param render_mode: ``None`` or ``"rgb_array"``
+    :param render_mode: ``None``, ``"rgb_array"`` (the scene after the last toss) or
+        ``"rgb_array_list"`` (the frames of the last toss, ``render_fps`` per simulated
+        second: what Gymnasium's ``RecordVideo`` turns into a video of the swing)
     :param arm: ``"hand"`` (default, the fast toss: the gripper alone moved along the arm's
         kinematics) or ``"full"`` (the articulated arm under joint motors); see
         :class:`~sb3_toss.envs.scene.World`
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    #: ``render_fps``: frames per simulated second of ``"rgb_array_list"`` (the simulated
+    #: part of a toss, swing to rest, takes about 0.5-2 s); the video plays in real time
+    metadata = {"render_modes": ["rgb_array", "rgb_array_list"], "render_fps": 60}
 
     def __init__(
         self,
@@ -144,15 +148,18 @@ class TossEnv(gym.Env):
         arm: str = "hand",
     ) -> None:
         super().__init__()
-        if render_mode not in (None, "rgb_array"):
-            raise UsageError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
-        if int(episode_length) < 1:
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise UsageError(
+                f"render_mode={render_mode!r}: expected None, 'rgb_array' or 'rgb_array_list'"
+            )
+        if isinstance(episode_length, bool) or int(episode_length) < 1:
             raise UsageError(f"episode_length={episode_length} must be at least 1")
         self.obj = custom_object(*size_mm) if size_mm is not None else get_object(object_name)
         self.paper_state = bool(paper_state)
         self.reward_config = reward_config or RewardConfig()
         self.episode_length = int(episode_length)
         self.render_mode = render_mode
+        self._frames: list[np.ndarray] = []
         self.fixed_pattern = parse_cpattern(cpattern) if cpattern is not None else None
         # Only the target's four neighbours are ever in the container.
         self.world = World(self.obj, arm=arm, max_boxes=4)
@@ -255,16 +262,30 @@ class TossEnv(gym.Env):
         self._draw_scene(pattern, slot)
         self._draw_grasp()
         self._steps = 0
+        self._frames = []
         return self._obs(), {"cpattern": self._pattern.name, "slot": self._slot}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         start, release = action_to_angles(action)
         neighbours = self.world.reset(self._occupancy)
-        outcome = execute_toss(self.world, self._slot, self._grasp, start, release, neighbours)
+        on_step = None
+        if self.render_mode == "rgb_array_list":
+            self._frames = []
+            every = max(1, round(1.0 / (self.metadata["render_fps"] * self.world.sim.timestep)))
+
+            def on_step(k: int) -> None:
+                if k % every == 0:
+                    self._frames.append(self._frame())
+
+        outcome = execute_toss(
+            self.world, self._slot, self._grasp, start, release, neighbours, on_step=on_step
+        )
         terms = reward_terms(outcome, self.reward_config)
         reward = float(terms["reward"])
         info = outcome.as_info()
         info.update(terms)
+        # SB3's Monitor and EvalCallback log this as rollout/ and eval/success_rate.
+        info["is_success"] = bool(outcome.in_slot)
         info.update(
             cpattern=self._pattern.name,
             slot=self._slot,
@@ -278,9 +299,16 @@ class TossEnv(gym.Env):
         truncated = self._steps >= self.episode_length
         return self._obs(), reward, False, truncated, info
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
+    def render(self) -> np.ndarray | list[np.ndarray] | None:
+        if self.render_mode == "rgb_array":
+            return self._frame()
+        if self.render_mode == "rgb_array_list":
+            # The last toss's frames once (Gymnasium's convention), else the scene as it is.
+            frames, self._frames = self._frames or [self._frame()], []
+            return frames
+        return None
+
+    def _frame(self) -> np.ndarray:
         rgb, _, _ = self.world.sim.camera(
             eye=(-0.6, -1.1, 1.3), target=(0.45, 0.0, 0.35), width=320, height=240
         )

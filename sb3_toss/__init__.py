@@ -6,9 +6,10 @@ __version__ = "0.1.0"
 
 # One registration loop, panda-gym style: ``gym.make("sb3_toss/Toss-v0")`` works after
 # ``import sb3_toss``. The entry point is a string so that pybullet loads only on make().
+# No max_episode_steps: the env truncates at its own ``episode_length`` (one limit only).
 for _env_id, _entry_point in (("sb3_toss/Toss-v0", "sb3_toss.envs.toss_env:TossEnv"),):
     if _env_id not in gym.registry:
-        gym.register(id=_env_id, entry_point=_entry_point, max_episode_steps=30)
+        gym.register(id=_env_id, entry_point=_entry_point)
 
 __all__ = ["BranchingDQN", "__version__"]
 

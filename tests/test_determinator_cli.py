@@ -81,7 +81,7 @@ def test_bad_input_is_one_line_and_exit_2(model_path, args, fragment):
 
 def test_model_for_another_action_space_is_refused(wrong_space_model):
     result = cli("evaluate", "--model", wrong_space_model)
-    assert_one_line_error(result, "MultiDiscrete")
+    assert_one_line_error(result, "is not Toss-v0")
 
 
 @pytest.mark.slow

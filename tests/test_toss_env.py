@@ -354,6 +354,59 @@ def test_render_rgb_array_is_an_image_of_the_scene():
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 10
 
 
+def test_rgb_array_list_gives_the_frames_of_the_toss():
+    e = TossEnv(render_mode="rgb_array_list")
+    try:
+        e.reset(seed=0)
+        e.action_space.seed(0)
+        e.step(e.action_space.sample())
+        frames = e.render()
+        again = e.render()  # the frames are handed out once
+    finally:
+        e.close()
+    # 60 frames per simulated second over a toss of more than half a second
+    assert len(frames) > 30 and all(f.shape == frames[0].shape for f in frames)
+    assert not np.array_equal(frames[0], frames[len(frames) // 2])  # the scene moves
+    assert len(again) == 1
+
+
+def test_record_video_shows_the_swing(tmp_path):
+    from gymnasium.wrappers import RecordVideo
+
+    e = RecordVideo(
+        gym.make("sb3_toss/Toss-v0", render_mode="rgb_array_list", episode_length=1),
+        str(tmp_path),
+        episode_trigger=lambda _: True,
+        disable_logger=True,
+    )
+    e.reset(seed=0)
+    e.action_space.seed(0)
+    e.step(e.action_space.sample())
+    e.close()
+    import imageio.v3 as iio
+
+    (video,) = tmp_path.glob("*.mp4")
+    assert iio.improps(video).shape[0] > 30  # frames
+
+
+def test_episode_length_is_the_one_limit_through_gym_make():
+    e = gym.make("sb3_toss/Toss-v0", episode_length=40)
+    e.reset(seed=0)
+    truncated = [e.step(e.action_space.sample())[3] for _ in range(40)]
+    e.close()
+    assert truncated == [False] * 39 + [True]
+
+
+def test_is_success_is_in_slot():
+    e = TossEnv()
+    e.reset(seed=0)
+    e.action_space.seed(0)
+    infos = [e.step(e.action_space.sample())[4] for _ in range(200)]
+    e.close()
+    assert all(info["is_success"] is info["in_slot"] for info in infos)
+    assert any(info["is_success"] for info in infos) and not all(i["is_success"] for i in infos)
+
+
 def test_render_without_mode_returns_none(env):
     env.reset(seed=0)
     assert env.render() is None
@@ -592,3 +645,24 @@ def test_cli_render_writes_a_gif(tmp_path):
 
     with Image.open(out) as gif:
         assert gif.n_frames > 3
+
+
+def test_eval_callback_logs_the_success_rate(tmp_path):
+    import pandas as pd
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_toss import BranchingDQN
+
+    env = gym.make("sb3_toss/Toss-v0", episode_length=2)
+    model = BranchingDQN("MlpPolicy", env, learning_starts=2, buffer_size=100, seed=0)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    evaluation = EvalCallback(
+        Monitor(gym.make("sb3_toss/Toss-v0", episode_length=2)), n_eval_episodes=3, eval_freq=4
+    )
+    model.learn(8, callback=evaluation)
+    env.close()
+    log = pd.read_csv(tmp_path / "progress.csv")
+    rates = log["eval/success_rate"].dropna()
+    assert len(rates) == 2 and rates.between(0.0, 1.0).all()
