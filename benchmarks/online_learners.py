@@ -59,6 +59,14 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "n_critics": 2}},
         0.8,
     ),
+    "critic-anchored": (
+        {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "anchors": 1024}},
+        0.8,
+    ),
+    "critic-joint-anchored": (
+        {**CRITIC, "policy_kwargs": {"head": "critic", "anchors": 1024}},
+        0.0,
+    ),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,

@@ -43,7 +43,7 @@ _UNREADABLE = (
     pickle.UnpicklingError, RuntimeError, ValueError, TypeError, KeyError, EOFError, OSError,
     zipfile.BadZipFile,
 )  # fmt: skip
-_POLICY_KWARGS = ("net_arch", "dueling", "head", "candidates", "sweeps", "n_critics")
+_POLICY_KWARGS = ("net_arch", "dueling", "head", "candidates", "sweeps", "n_critics", "anchors")
 
 
 def read_data(path: str | Path) -> dict[str, Any]:

@@ -238,6 +238,28 @@ class BranchingDQN(DQN):
         if losses:
             self.logger.record("train/loss", th.stack(losses).mean().item())
 
+    def _on_step(self) -> None:
+        super()._on_step()  # DQN's: the target update, epsilon
+        anchors = getattr(self.q_net, "anchors", 0)
+        if anchors and self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
+            self._refresh_anchors(anchors)
+
+    def _refresh_anchors(self, k: int) -> None:
+        """The critic's anchored search starts from the replay buffer: half the best-rewarded
+        tosses (the actions known to land), half drawn uniformly (where the data is)."""
+        buffer = self.replay_buffer
+        size = buffer.buffer_size if buffer.full else buffer.pos
+        if size == 0:
+            return
+        actions = buffer.actions[:size].reshape(-1, self.q_net.n_branches)
+        rewards = buffer.rewards[:size].reshape(-1)
+        top = min(k // 2, len(rewards))
+        best = np.argpartition(-rewards, top - 1)[:top] if top else np.zeros(0, np.int64)
+        drawn = np.random.randint(len(rewards), size=k - top)  # noqa: NPY002 - seeded by SB3
+        chosen = th.as_tensor(actions[np.concatenate([best, drawn])], dtype=th.long)
+        for net in (self.q_net, self.q_net_target):
+            net.anchor_actions.copy_(chosen.to(net.anchor_actions.device))
+
     def _branching_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
         """Huber loss of branching heads, averaged over batch and branches, against the BDQ
         mean target or per-branch targets, with double Q-learning per branch."""

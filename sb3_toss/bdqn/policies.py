@@ -102,6 +102,9 @@ class BranchingQNetwork(BasePolicy):
     :param sweeps: Rounds of coordinate ascent after the sampled start
     :param n_critics: Critics, each with its own torso, trained on the same targets; the
         search maximises their minimum (pessimism against the search's own overestimates)
+    :param anchors: Further search starts taken from actions tried (``anchor_actions``,
+        saved with the weights; :class:`~sb3_toss.bdqn.BranchingDQN` refreshes them from its
+        replay buffer at every target update), where the critic's values rest on data
     """
 
     action_space: spaces.MultiDiscrete
@@ -122,8 +125,11 @@ class BranchingQNetwork(BasePolicy):
         candidates: int = 2048,
         sweeps: int = 2,
         n_critics: int = 1,
+        anchors: int = 0,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if int(anchors) < 0 or (int(anchors) and head != "critic"):
+            raise UsageError(f"anchors={anchors}: 0, or a positive number with head='critic'")
         if int(n_critics) < 1:
             raise UsageError(f"n_critics={n_critics} must be at least 1")
         if int(candidates) < 1 or int(sweeps) < 0:
@@ -158,6 +164,7 @@ class BranchingQNetwork(BasePolicy):
         self.candidates = int(candidates)
         self.sweeps = int(sweeps)
         self.n_critics = int(n_critics)
+        self.anchors = int(anchors)
 
         nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
         self.n_branches = len(nvec)
@@ -222,6 +229,11 @@ class BranchingQNetwork(BasePolicy):
                 [th.randint(int(n), (self.candidates,), generator=gen) for n in nvec], dim=1
             )
             self.register_buffer("start_actions", start, persistent=False)
+            if self.anchors:
+                # Saved (persistent): the greedy action depends on them. Until the first
+                # refresh they repeat the first fixed starts.
+                anchor = start[th.arange(self.anchors) % self.candidates].clone()
+                self.register_buffer("anchor_actions", anchor)
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:
         """The shared torso's output."""
@@ -303,6 +315,8 @@ class BranchingQNetwork(BasePolicy):
     ) -> th.Tensor:
         batch = features.shape[0]
         start = self.start_actions[: candidates or self.candidates]
+        if self.anchors:
+            start = th.cat([start, self.anchor_actions])
         q = self._critic(features, start.unsqueeze(0).expand(batch, -1, -1))
         best = start[q.max(dim=1).indices]
         for _ in range(self.sweeps if sweeps is None else sweeps):
@@ -426,6 +440,8 @@ class BranchingDQNPolicy(BasePolicy):
     :param candidates: Sampled starts of the critic's greedy search
     :param sweeps: Rounds of coordinate ascent of the critic's greedy search
     :param n_critics: Critics whose minimum the search maximises, see :class:`BranchingQNetwork`
+    :param anchors: Search starts refreshed from the replay buffer, see
+        :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -450,6 +466,7 @@ class BranchingDQNPolicy(BasePolicy):
         candidates: int = 2048,
         sweeps: int = 2,
         n_critics: int = 1,
+        anchors: int = 0,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         super().__init__(
@@ -482,6 +499,7 @@ class BranchingDQNPolicy(BasePolicy):
             "candidates": candidates,
             "sweeps": sweeps,
             "n_critics": n_critics,
+            "anchors": anchors,
         }
 
         self._build(lr_schedule)
@@ -530,6 +548,7 @@ class BranchingDQNPolicy(BasePolicy):
                 candidates=self.net_args["candidates"],
                 sweeps=self.net_args["sweeps"],
                 n_critics=self.net_args["n_critics"],
+                anchors=self.net_args["anchors"],
                 lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
