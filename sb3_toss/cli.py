@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from sb3_toss.errors import UsageError
 
-COMMANDS = ("demo", "train", "pt_table", "evaluate", "arrange", "render", "tune")
+COMMANDS = ("demo", "train", "pt_table", "evaluate", "arrange", "render", "tune", "export")
 
 __all__ = ["UsageError", "build_parser", "main"]
 

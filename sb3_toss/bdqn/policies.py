@@ -201,6 +201,8 @@ class BranchingQNetwork(BasePolicy):
 
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
         self.register_buffer("nvec", th.as_tensor(nvec), persistent=False)
+        # Plain ints for shapes: a traced or exported graph must not read them from a tensor.
+        self.bins = tuple(int(n) for n in nvec)
         self.register_buffer("offsets", th.as_tensor(offsets, dtype=th.int64), persistent=False)
         self.register_buffer(
             "code_width", th.as_tensor(code_width, dtype=th.int64), persistent=False
@@ -319,26 +321,29 @@ class BranchingQNetwork(BasePolicy):
             start = th.cat([start, self.anchor_actions])
         q = self._critic(features, start.unsqueeze(0).expand(batch, -1, -1))
         best = start[q.max(dim=1).indices]
+        # th.where rather than in-place slices: the same result, and a traced graph (export)
+        # keeps the batch size free.
+        factor = th.arange(self.n_branches, device=best.device)
         for _ in range(self.sweeps if sweeps is None else sweeps):
             for d in range(self.n_branches):
-                n = int(self.nvec[d])
-                trial = best.unsqueeze(1).repeat(1, n, 1)
-                trial[:, :, d] = th.arange(n, device=best.device)
-                best[:, d] = self._critic(features, trial).max(dim=1).indices
+                n = self.bins[d]
+                bins = th.arange(n, device=best.device).view(1, n, 1)
+                trial = th.where(factor == d, bins, best.unsqueeze(1))
+                chosen = self._critic(features, trial).max(dim=1).indices
+                best = th.where(factor == d, chosen.unsqueeze(1), best)
         return best
 
     def _coordinate_values(self, features: th.Tensor, best: th.Tensor) -> th.Tensor:
         """Q of every action that differs from ``best`` in one factor, flat: (batch, sum(nvec))."""
-        n_out = int(self.nvec.sum())
-        trial = best.unsqueeze(1).repeat(1, n_out, 1)
-        trial[:, th.arange(n_out), self.branch_index] = th.cat(
-            [th.arange(int(n), device=best.device) for n in self.nvec]
-        )
+        factor = th.arange(self.n_branches, device=best.device)
+        changed = (self.branch_index.unsqueeze(1) == factor).unsqueeze(0)  # (1, sum, n)
+        bins = th.cat([th.arange(n, device=best.device) for n in self.bins])
+        trial = th.where(changed, bins.view(1, -1, 1), best.unsqueeze(1))
         return self._critic(features, trial)
 
     def _code(self, index: th.Tensor, d: int, like: th.Tensor) -> th.Tensor:
         """Factor ``d``'s chosen bins as a sequential head's input."""
-        n = int(self.nvec[d])
+        n = self.bins[d]
         if self.prefix_code == "onehot":
             return F.one_hot(index, n).to(like.dtype)
         return (2.0 * index.to(like.dtype) / max(n - 1, 1) - 1.0).unsqueeze(1)
@@ -410,6 +415,7 @@ class BranchingQNetwork(BasePolicy):
                 candidates=self.candidates,
                 sweeps=self.sweeps,
                 n_critics=self.n_critics,
+                anchors=self.anchors,
             )
         )
         return data

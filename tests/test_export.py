@@ -1,0 +1,87 @@
+"""Exported greedy policies (TorchScript, ONNX) act as the model does: the same actions and
+Q-values within 1e-5, whatever the batch size; every head, dueling included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_toss import BranchingDQN
+from sb3_toss.envs.toss_env import TossEnv
+
+HEADS = {
+    "branching": {"head": "branching"},
+    "dueling": {"head": "branching", "dueling": True},
+    "sequential": {"head": "sequential"},
+    "critic": {"head": "critic"},
+}
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """One model per head, each briefly trained so that its values are not all alike."""
+    env = TossEnv()
+    out = {}
+    for name, kwargs in HEADS.items():
+        model = BranchingDQN(
+            "MlpPolicy", env, policy_kwargs=kwargs, learning_starts=20, buffer_size=200, seed=0
+        )
+        model.learn(40)
+        out[name] = model
+    env.close()
+    return out
+
+
+def reference(model, obs):
+    actions, _ = model.predict(obs, deterministic=True)
+    with th.no_grad():
+        q = model.q_net.q_values_flat(th.as_tensor(obs)).numpy()
+    return actions, q
+
+
+def observations(n):
+    return np.random.default_rng(n).uniform(-1, 1, (n, 6)).astype(np.float32)
+
+
+@pytest.mark.parametrize("head", list(HEADS))
+def test_torchscript_acts_like_the_model(models, head, tmp_path, run_cli):
+    models[head].save(tmp_path / "m.zip")
+    result = run_cli("export", tmp_path / "m.zip", "--format", "torchscript")
+    assert result.returncode == 0, result.stderr
+    exported = th.jit.load(str(tmp_path / "m.pt"))
+    for n in (1, 33):
+        obs = observations(n)
+        actions, q = reference(models[head], obs)
+        with th.no_grad():
+            got_actions, got_q = exported(th.as_tensor(obs))
+        np.testing.assert_array_equal(got_actions.numpy(), actions)
+        np.testing.assert_allclose(got_q.numpy(), q, atol=1e-5, rtol=0)
+    assert np.ptp(q) > 1e-3  # trained a little: the comparison can tell values apart
+
+
+@pytest.mark.parametrize(
+    "head",
+    ["branching", "dueling", pytest.param("sequential", marks=pytest.mark.slow),
+     pytest.param("critic", marks=pytest.mark.slow)],
+)  # fmt: skip
+def test_onnx_acts_like_the_model(models, head, tmp_path):
+    import onnxruntime as ort
+
+    from sb3_toss.export import export
+
+    path = export(models[head], tmp_path / "m.onnx", "onnx")
+    session = ort.InferenceSession(str(path))
+    for n in (1, 33):
+        obs = observations(n)
+        actions, q = reference(models[head], obs)
+        got_actions, got_q = session.run(None, {"obs": obs})
+        np.testing.assert_array_equal(got_actions, actions)
+        np.testing.assert_allclose(got_q, q, atol=1e-5, rtol=0)
+
+
+def test_export_refuses_a_wrong_suffix(models, tmp_path, run_cli):
+    models["branching"].save(tmp_path / "m.zip")
+    result = run_cli("export", tmp_path / "m.zip", "--format", "onnx", "--out", tmp_path / "m.pt")
+    assert result.returncode == 2 and "m.pt" in result.stderr
+    assert not (tmp_path / "m.pt").exists()
