@@ -20,14 +20,16 @@ HEADS = {
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    """One model per head, each briefly trained so that its values are not all alike."""
+    """One model per head, weights drawn wider than at initialisation so that its values
+    differ clearly between actions."""
     env = TossEnv()
     out = {}
+    gen = th.Generator().manual_seed(0)
     for name, kwargs in HEADS.items():
-        model = BranchingDQN(
-            "MlpPolicy", env, policy_kwargs=kwargs, learning_starts=20, buffer_size=200, seed=0
-        )
-        model.learn(40)
+        model = BranchingDQN("MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0)
+        with th.no_grad():
+            for p in model.policy.parameters():
+                p.normal_(0.0, 0.1, generator=gen)
         out[name] = model
     env.close()
     return out
@@ -57,7 +59,7 @@ def test_torchscript_acts_like_the_model(models, head, tmp_path, run_cli):
             got_actions, got_q = exported(th.as_tensor(obs))
         np.testing.assert_array_equal(got_actions.numpy(), actions)
         np.testing.assert_allclose(got_q.numpy(), q, atol=1e-5, rtol=0)
-    assert np.ptp(q) > 1e-3  # trained a little: the comparison can tell values apart
+    assert np.ptp(q) > 1e-3  # the comparison can tell values apart
 
 
 @pytest.mark.parametrize(
