@@ -32,7 +32,7 @@ STAGES = ("prior", "main")
 #: What a run writes into its folder (``--overwrite`` removes these and nothing else)
 RUN_FILES = (
     "config.json", "prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "tb",
-    "checkpoint",
+    "checkpoint", "eval",
 )  # fmt: skip
 
 
@@ -578,6 +578,7 @@ def train(
     progress_bar: bool = True,
     callback_factory: Callable[[str], list] | None = None,
     verbose: int = 0,
+    tensorboard_log: str | Path | None = None,
 ):
     """Run the protocol: prior-knowledge stage, then the main reward from its weights.
 
@@ -589,6 +590,7 @@ def train(
     :param progress_bar: show SB3's progress bar
     :param callback_factory: extra SB3 callbacks per stage (used by the Optuna objective)
     :param verbose: SB3 verbosity
+    :param tensorboard_log: TensorBoard folder (default ``run_dir/tb``)
     :return: the trained :class:`~sb3_toss.bdqn.BranchingDQN`
     """
     from sb3_toss.callbacks import plot_reward_curve
@@ -612,7 +614,7 @@ def train(
         raise UsageError(f"nothing to resume in '{run_dir}': no checkpoint/state.json")
     if state is not None and state.finished:
         raise UsageError(f"nothing to resume in '{run_dir}': the run has finished")
-    tb = str(run_dir / "tb")
+    tb = str(tensorboard_log if tensorboard_log is not None else run_dir / "tb")
     stages = [s for s in STAGES if config.stage_timesteps(s) > 0]
     if state is None:
         checkpointer.start(stages[0])

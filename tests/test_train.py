@@ -328,3 +328,23 @@ def test_ctrl_c_with_two_envs_exits_130_with_the_resume_hint(tmp_path):
     assert len(lines) == 2 and "--resume" in lines[0] and "Traceback" not in err, err
     state = json.loads((run / "checkpoint" / "state.json").read_text())
     assert state["timesteps"] > 0 and (run / "checkpoint" / state["model"]).exists()
+
+
+def test_train_flags_an_sb3_user_looks_for(tmp_path, run_cli):
+    import numpy as np
+
+    result = run_cli(
+        "train", "--episodes", "2", "--prior-episodes", "0", "--run-dir", tmp_path / "run",
+        "--set", "episode_length=15", "--set", "reward.beta=3", "--set", "net_arch=[32, 32]",
+        "--set", "learning_starts=5", "--save-freq", "0", "--eval-freq", "15",
+        "--eval-episodes", "1", "--tensorboard-log", tmp_path / "tb2", "--no-progress",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    config = TrainConfig.load(tmp_path / "run" / "config.json")
+    assert (config.episode_length, config.reward.beta, config.net_arch) == (15, 3.0, (32, 32))
+    assert config.checkpoint_every == 0
+    evaluations = np.load(tmp_path / "run" / "eval" / "evaluations.npz")
+    assert evaluations["timesteps"].tolist() == [15, 30]
+    assert evaluations["successes"].shape == (2, 1)  # from info["is_success"]
+    assert (tmp_path / "run" / "eval" / "best_model.zip").exists()
+    assert list((tmp_path / "tb2").iterdir()) and not (tmp_path / "run" / "tb").exists()

@@ -81,14 +81,57 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="replace the run in --run-dir (by default a folder holding a run is refused)",
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config entry, the value as JSON (e.g. --set gamma=0.5 --set "
+        "net_arch=[64,64] --set reward.beta=3); may be repeated",
+    )
+    p.add_argument(
+        "--save-freq",
+        type=int,
+        default=None,
+        help="tosses between checkpoints (config checkpoint_every, 3000; 0: only on Ctrl-C)",
+    )
+    p.add_argument(
+        "--eval-freq",
+        type=int,
+        default=0,
+        help="main-stage tosses between evaluations by SB3's EvalCallback (eval/mean_reward, "
+        "eval/success_rate; best model in <run>/eval/); 0: none",
+    )
+    p.add_argument("--eval-episodes", type=int, default=2, help="episodes per evaluation (2)")
+    p.add_argument("--tensorboard-log", default=None, help="TensorBoard folder (default <run>/tb)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
+
+
+def _parse_sets(items: list[str]) -> dict:
+    """``--set`` items as config changes; ``reward.<name>`` entries go into ``reward``."""
+    import json
+
+    changes: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set {item!r}: expected KEY=VALUE, e.g. gamma=0.5")
+        try:
+            value = json.loads(text)
+        except ValueError:
+            value = text  # a bare word: a string (e.g. head=critic)
+        if key.startswith("reward."):
+            changes.setdefault("reward", {})[key.removeprefix("reward.")] = value
+        else:
+            changes[key] = value
+    return changes
 
 
 # Flags that choose what a run trains: a resumed run has them in its config already.
 _RUN_FLAGS = (
     "object", "size", "episodes", "prior_episodes", "n_envs", "seed", "paper_state",
-    "cpattern", "head", "arm", "config", "run_dir",
+    "cpattern", "head", "arm", "config", "run_dir", "set", "save_freq",
 )  # fmt: skip
 
 
@@ -96,7 +139,7 @@ def _config(args: argparse.Namespace):
     from sb3_toss.training import TrainConfig, check_new_run
 
     if args.resume is not None:
-        given = [n for n in _RUN_FLAGS if getattr(args, n) not in (None, False)]
+        given = [n for n in _RUN_FLAGS if getattr(args, n) not in (None, False, [])]
         if args.paper_learner:
             given.append("paper_learner")
         if given or args.overwrite:
@@ -135,6 +178,17 @@ def _config(args: argparse.Namespace):
         changes["cpattern"] = args.cpattern
     if args.arm is not None:
         changes["arm"] = args.arm
+    if args.save_freq is not None:
+        if args.save_freq < 0:
+            raise UsageError(f"--save-freq {args.save_freq}: must be 0 or more")
+        changes["checkpoint_every"] = args.save_freq
+    sets = _parse_sets(args.set)
+    if "reward" in sets:
+        sets["reward"] = config.reward.replace(**sets["reward"])
+    unknown = sorted(set(sets) - set(config.to_dict()))
+    if unknown:
+        raise UsageError(f"--set {unknown[0]}: not a config entry")
+    changes.update(sets)
     config = replace(config, **changes)
     run_dir = Path(args.run_dir or f"runs/{config.label}-seed{config.seed}")
     check_output(str(run_dir), "--run-dir", folder=True)
@@ -143,8 +197,45 @@ def _config(args: argparse.Namespace):
     return config, run_dir
 
 
+def _evaluation(args: argparse.Namespace, config, run_dir: Path):
+    """Extra callbacks per stage: SB3's EvalCallback in the main stage (``--eval-freq``)."""
+    if args.eval_freq < 0 or args.eval_episodes < 1:
+        raise UsageError(
+            f"--eval-freq {args.eval_freq} / --eval-episodes {args.eval_episodes}: need "
+            "0 or more / 1 or more"
+        )
+    if not args.eval_freq:
+        return None
+
+    def factory(stage: str) -> list:
+        if stage != "main":
+            return []
+        from dataclasses import replace as copy
+
+        from stable_baselines3.common.callbacks import EvalCallback
+
+        from sb3_toss.training import make_vec_env
+
+        env = make_vec_env(copy(config, n_envs=1), "main", seed_offset=10_000)
+        return [
+            EvalCallback(
+                env,
+                n_eval_episodes=args.eval_episodes,
+                eval_freq=max(1, args.eval_freq // config.n_envs),  # counted in env steps
+                log_path=str(run_dir / "eval"),
+                best_model_save_path=str(run_dir / "eval"),
+                verbose=0,
+            )
+        ]
+
+    return factory
+
+
 def run(args: argparse.Namespace) -> int:
     config, run_dir = _config(args)  # validates before anything heavy is imported
+    callbacks = _evaluation(args, config, run_dir)
+    if args.tensorboard_log is not None:
+        check_output(args.tensorboard_log, "--tensorboard-log", folder=True)
     import torch as th
 
     from sb3_toss.training import train
@@ -164,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume is not None,
             overwrite=args.overwrite,
             progress_bar=not args.no_progress and sys.stderr.isatty(),
+            callback_factory=callbacks,
+            tensorboard_log=args.tensorboard_log,
         )
     except KeyboardInterrupt:
         print(
