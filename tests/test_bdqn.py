@@ -504,8 +504,14 @@ def test_subproc_vec_env():
         model.learn(200)
         actions, _ = model.predict(vec_env.reset(), deterministic=True)
         assert actions.shape == (2, len(SMALL_NVEC))
-        mean_reward, _ = evaluate_policy(model, vec_env, n_eval_episodes=4)
-        assert 0.0 <= mean_reward <= 5.0
+        rewards, lengths = evaluate_policy(
+            model, vec_env, n_eval_episodes=4, return_episode_rewards=True
+        )
+        # Four whole episodes of 5 steps; a step pays the share of factors matched, so an
+        # episode's return is a whole number of 1 / len(SMALL_NVEC).
+        assert lengths == [5, 5, 5, 5]
+        k = len(SMALL_NVEC)
+        assert all(abs(k * r - round(k * r)) < 1e-4 for r in rewards), rewards  # Monitor rounds
     finally:
         vec_env.close()
 
@@ -551,9 +557,22 @@ def test_callbacks_and_evaluate_policy(tmp_path):
     np.testing.assert_array_equal(
         restored.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
-    mean_reward, std_reward = evaluate_policy(model, eval_env, n_eval_episodes=5)
-    # ep_length 5, reward in [0, 1] per step
-    assert 0.0 <= mean_reward <= 5.0 and std_reward >= 0.0
+    # evaluate_policy drives the model exactly as a hand-written greedy rollout does.
+    eval_env.reset(seed=7)
+    rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=5, return_episode_rewards=True)
+    eval_env.reset(seed=7)
+    obs, _ = eval_env.reset()  # evaluate_policy's VecEnv resets once more before it starts
+    by_hand = []
+    for _ in range(5):
+        total, done = 0.0, False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = eval_env.step(action)
+            total += reward
+            done = terminated or truncated
+        by_hand.append(total)
+        obs, _ = eval_env.reset()
+    assert rewards == pytest.approx(by_hand, abs=1e-5)  # Monitor rounds to 6 digits
 
 
 # --------------------------------------------------------------------------- sequential heads
@@ -655,7 +674,32 @@ def test_critic_ensemble_acts_on_the_minimum():
     assert len(q_net.more_critics) == 2
 
 
+def test_critic_anchors_come_from_the_replay_buffer_and_are_saved(tmp_path):
+    model = small_model(policy_kwargs={"head": "critic", "anchors": 8}, target_update_interval=50)
+    model.learn(200)
+    anchors = model.q_net.anchor_actions
+    assert th.equal(anchors, model.q_net_target.anchor_actions)
+    size = model.replay_buffer.pos
+    tried = {tuple(a) for a in model.replay_buffer.actions[:size].reshape(-1, 3).tolist()}
+    assert {tuple(a) for a in anchors.tolist()} <= tried
+    # The first half are best-rewarded tosses: each as good as the 4th best in the buffer.
+    actions = model.replay_buffer.actions[:size].reshape(-1, 3)
+    rewards = model.replay_buffer.rewards[:size].reshape(-1)
+    fourth = np.sort(rewards)[-4]
+    for anchor in anchors[:4].numpy():
+        assert rewards[(actions == anchor).all(axis=1)].max() >= fourth
+    model.save(tmp_path / "m.zip")
+    loaded = BranchingDQN.load(tmp_path / "m.zip", device="cpu")
+    obs = fixed_obs()
+    assert th.equal(loaded.q_net.anchor_actions, anchors)
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+
+
 def test_critic_options_are_checked():
+    with pytest.raises(ValueError, match="anchors=4"):
+        small_model(policy_kwargs={"head": "branching", "anchors": 4})
     with pytest.raises(ValueError, match="candidates=0"):
         small_model(policy_kwargs={"head": "critic", "candidates": 0})
     with pytest.raises(ValueError, match="dueling aggregation needs head='branching'"):

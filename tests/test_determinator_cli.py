@@ -1,9 +1,6 @@
 """sb3-toss pt-table / evaluate / arrange / render from the command line: bad input gives one
 line and exit code 2; a tiny run writes its CSV."""
 
-import subprocess
-import sys
-
 import pytest
 
 
@@ -45,16 +42,6 @@ def wrong_space_model(tmp_path_factory):
     return str(path)
 
 
-def cli(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "sb3_toss.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=600,
-    )
-
-
 def assert_one_line_error(result, *fragments):
     assert result.returncode == 2, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]
@@ -75,38 +62,38 @@ def assert_one_line_error(result, *fragments):
         pytest.param(["arrange", "--n-jobs", "0"], "--n-jobs", marks=pytest.mark.slow),
     ],
 )
-def test_bad_input_is_one_line_and_exit_2(model_path, args, fragment):
-    assert_one_line_error(cli(*args, "--model", model_path), fragment)
+def test_bad_input_is_one_line_and_exit_2(model_path, args, fragment, run_cli):
+    assert_one_line_error(run_cli(*args, "--model", model_path), fragment)
 
 
-def test_model_for_another_action_space_is_refused(wrong_space_model):
-    result = cli("evaluate", "--model", wrong_space_model)
+def test_model_for_another_action_space_is_refused(wrong_space_model, run_cli):
+    result = run_cli("evaluate", "--model", wrong_space_model)
     assert_one_line_error(result, "is not Toss-v0")
 
 
 @pytest.mark.slow
-def test_missing_model_file_is_refused(tmp_path):
-    assert_one_line_error(cli("arrange", "--model", str(tmp_path / "none.zip")), "none.zip")
+def test_missing_model_file_is_refused(tmp_path, run_cli):
+    assert_one_line_error(run_cli("arrange", "--model", str(tmp_path / "none.zip")), "none.zip")
 
 
 @pytest.mark.slow
-def test_not_a_model_file_is_refused(tmp_path):
+def test_not_a_model_file_is_refused(tmp_path, run_cli):
     bogus = tmp_path / "bogus.zip"
     bogus.write_text("not a zip")
-    assert_one_line_error(cli("pt-table", "--model", str(bogus)), "bogus.zip")
+    assert_one_line_error(run_cli("pt-table", "--model", str(bogus)), "bogus.zip")
 
 
 @pytest.mark.slow
-def test_no_model_given_is_refused():
-    assert_one_line_error(cli("evaluate"), "--model")
+def test_no_model_given_is_refused(run_cli):
+    assert_one_line_error(run_cli("evaluate"), "--model")
 
 
 @pytest.mark.slow
-def test_pt_table_writes_table_one(model_path, tmp_path):
+def test_pt_table_writes_table_one(model_path, tmp_path, run_cli):
     import pandas as pd
 
     out = tmp_path / "t1.csv"
-    result = cli(
+    result = run_cli(
         "pt-table", "--model", model_path, "--trials", "1", "--out", str(out), "--no-progress"
     )
     assert result.returncode == 0, result.stderr
@@ -118,11 +105,11 @@ def test_pt_table_writes_table_one(model_path, tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_and_arrange_end_to_end(model_path, tmp_path):
+def test_evaluate_and_arrange_end_to_end(model_path, tmp_path, run_cli):
     import pandas as pd
 
     ev = tmp_path / "ev.csv"
-    result = cli(
+    result = run_cli(
         "evaluate",
         "--model",
         model_path,
@@ -137,7 +124,7 @@ def test_evaluate_and_arrange_end_to_end(model_path, tmp_path):
     assert len(pd.read_csv(ev)) == 10
     assert (tmp_path / "ev.png").stat().st_size > 0
     arr = tmp_path / "arr.csv"
-    result = cli(
+    result = run_cli(
         "arrange",
         "--model",
         model_path,
@@ -151,5 +138,9 @@ def test_evaluate_and_arrange_end_to_end(model_path, tmp_path):
         "--no-progress",
     )
     assert result.returncode == 0, result.stderr
-    assert "112" in result.stdout and "76" in result.stdout
-    assert len(pd.read_csv(arr)) == 2
+    trials = pd.read_csv(arr)
+    assert trials["policy"].tolist() == ["P3", "P9"]
+    # The table shows what the CSV holds: each policy's completion time (and the paper's).
+    for row in trials.itertuples():
+        assert f"{row.completion_time:.1f}" in result.stdout
+    assert "112" in result.stdout and "76" in result.stdout  # the paper's P3 / P9 times

@@ -438,19 +438,10 @@ def test_bad_input_through_gym_make():
         gym.make(ENV_ID, object_name="O9")
 
 
-def _cli(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "sb3_toss.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=cwd,
-    )
-
-
 @pytest.mark.parametrize(("flag", "value"), [("--object", "O9"), ("--cpattern", "C9F9M9")])
-def test_cli_demo_bad_value_exits_2_with_one_line(tmp_path, flag, value):
-    proc = _cli("demo", flag, value, "--out", str(tmp_path / "x.png"), cwd=tmp_path)
+def test_cli_demo_bad_value_exits_2_with_one_line(tmp_path, flag, value, run_cli, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    proc = run_cli("demo", flag, value, "--out", str(tmp_path / "x.png"))
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.splitlines()
     assert len(lines) == 1, proc.stderr
@@ -458,9 +449,10 @@ def test_cli_demo_bad_value_exits_2_with_one_line(tmp_path, flag, value):
     assert not (tmp_path / "x.png").exists()
 
 
-def test_cli_demo_writes_png(tmp_path):
+def test_cli_demo_writes_png(tmp_path, run_cli, monkeypatch):
     out = tmp_path / "sub" / "demo.png"
-    proc = _cli("demo", "--tosses", "2", "--out", str(out), cwd=tmp_path)
+    monkeypatch.chdir(tmp_path)
+    proc = run_cli("demo", "--tosses", "2", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert out.stat().st_size > 1000

@@ -20,16 +20,6 @@ TINY = TrainConfig(
 )
 
 
-def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "sb3_toss.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=600,
-    )
-
-
 def test_config_round_trip(tmp_path):
     config = replace(TINY, reward=RewardConfig(alpha=2.0), size_mm=(100.0, 50.0, 120.0))
     config.save(tmp_path / "c.json")
@@ -172,8 +162,8 @@ def test_train_two_envs(tmp_path):
     assert set(pd.read_csv(tmp_path / "rewards.csv")["env"]) == {0, 1}
 
 
-def test_cli_train_short_run(tmp_path):
-    out = _cli(
+def test_cli_train_short_run(tmp_path, run_cli):
+    out = run_cli(
         "train",
         "--object",
         "O2",
@@ -197,11 +187,11 @@ def test_cli_train_short_run(tmp_path):
         (["--episodes", "-3"], "-3"),
         (["--resume", "/nonexistent/run"], "/nonexistent/run"),
         (["--config", "/nonexistent/config.json"], "/nonexistent/config.json"),
-        (["--size", "100", "0", "50"], "0"),
+        (["--size", "100", "0", "50"], "--size 0"),
     ],
 )
-def test_cli_train_bad_arguments(args, needle):
-    out = _cli("train", *args)
+def test_cli_train_bad_arguments(args, needle, run_cli):
+    out = run_cli("train", *args)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], out.stderr
@@ -255,7 +245,7 @@ def test_train_flags_set_the_learner(argv, expected, tmp_path):
 
 
 @pytest.mark.slow
-def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path):
+def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path, run_cli):
     """SIGKILL four times, --resume each time: the log holds every toss of both stages
     exactly once, in order, and matches the model's toss count. Two kills come at random
     moments, two just after the log was written past the last checkpoint (every 400
@@ -293,7 +283,7 @@ def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         argv = ["train", "--resume", str(run)]
-    out = _cli(*argv, "--no-progress")
+    out = run_cli(*argv, "--no-progress")
     assert out.returncode == 0, out.stderr
     log = pd.read_csv(run / "rewards.csv")
     for stage, total in (("prior", 100), ("main", 1500)):

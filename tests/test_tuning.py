@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -39,18 +36,6 @@ from sb3_toss.tuning.study import (
 )
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
-ENV = dict(os.environ, PYTHONWARNINGS="ignore")
-
-
-def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "sb3_toss.cli", "tune", *args],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        cwd=cwd,
-        timeout=600,
-    )
 
 
 # ------------------------------------------------------------------------- search space
@@ -281,10 +266,13 @@ def test_cli_best_writes_a_config_train_reads(tmp_path, capsys):
         (["--best", "--study-name", "nope"], "no study named 'nope'"),
     ],
 )
-def test_cli_bad_storage_or_unknown_study_is_one_line_and_exit_2(tmp_path, args, message):
+def test_cli_bad_storage_or_unknown_study_is_one_line_and_exit_2(
+    tmp_path, args, message, run_cli, monkeypatch
+):
     if "--best" in args:
         open_storage(f"sqlite:///{tmp_path / 'studies' / 'nope' / 'study.db'}", 5, 10)
-    result = _cli(*args, cwd=tmp_path)
+    monkeypatch.chdir(tmp_path)
+    result = run_cli("tune", *args)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
@@ -315,10 +303,10 @@ def test_cli_bad_input_in_process(tmp_path, monkeypatch, capsys, args, message):
 
 
 @pytest.mark.slow
-def test_cli_tune_end_to_end_with_the_real_objective(tmp_path):
+def test_cli_tune_end_to_end_with_the_real_objective(tmp_path, run_cli):
     """Two trials of real training (1 prior + 2 main episodes of 10 tosses) on SQLite."""
     study_dir = tmp_path / "study"
-    result = _cli(
+    result = run_cli("tune",
         "--n-trials", "2", "--episodes", "2", "--prior-episodes", "1", "--episode-length",
         "10", "--eval-cases", "12", "--seed", "0", "--study-dir", str(study_dir),
     )  # fmt: skip
@@ -336,11 +324,13 @@ def test_cli_tune_end_to_end_with_the_real_objective(tmp_path):
     # Parameter importance needs two different scores (tiny budgets may tie).
     distinct = len({t.value for t in study.trials}) == 2
     assert (study_dir / "importance.png").exists() == distinct
-    best = _cli("--best", "--study-dir", str(study_dir))
+    best = run_cli("tune", "--best", "--study-dir", str(study_dir))
     assert best.returncode == 0, best.stderr
     assert TrainConfig.load(study_dir / "best_config.json").reward == reward_from_params(
         study.best_params
     )
-    again = _cli("--n-trials", "2", "--study-dir", str(study_dir))  # already done: resumes, runs 0
+    again = run_cli(
+        "tune", "--n-trials", "2", "--study-dir", str(study_dir)
+    )  # already done: resumes, runs 0
     assert again.returncode == 0, again.stderr
     assert trial_counts(study) == {"COMPLETE": 2}

@@ -12,6 +12,7 @@ from stable_baselines3.common.torch_layers import (
     create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.dqn.policies import DQNPolicy
 from torch import nn
 from torch.nn import functional as F
 
@@ -421,9 +422,12 @@ class BranchingQNetwork(BasePolicy):
         return data
 
 
-class BranchingDQNPolicy(BasePolicy):
+class BranchingDQNPolicy(DQNPolicy):
     """
-    Policy class with a branching Q-network and its target network, for BranchingDQN.
+    SB3's ``DQNPolicy`` with a :class:`BranchingQNetwork` (and its target network).
+
+    Only the Q-network and the constructor parameters differ from SB3's (as SB3's own
+    ``CnnPolicy`` differs only in its features extractor).
 
     :param observation_space: Observation space
     :param action_space: Action space (``MultiDiscrete`` with a 1-D ``nvec``)
@@ -440,7 +444,8 @@ class BranchingDQNPolicy(BasePolicy):
         ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments,
         excluding the learning rate, to pass to the optimizer
-    :param head: ``"branching"`` or ``"sequential"``, see :class:`BranchingQNetwork`
+    :param head: ``"branching"``, ``"sequential"`` or ``"critic"``, see
+        :class:`BranchingQNetwork`
     :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
     :param prefix_code: ``"onehot"`` or ``"value"``, see :class:`BranchingQNetwork`
     :param candidates: Sampled starts of the critic's greedy search
@@ -475,30 +480,9 @@ class BranchingDQNPolicy(BasePolicy):
         anchors: int = 0,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
-        super().__init__(
-            observation_space,
-            action_space,
-            features_extractor_class,
-            features_extractor_kwargs,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-            normalize_images=normalize_images,
-        )
-
-        if net_arch is None:
-            net_arch = [256, 256]
-
-        self.net_arch = net_arch
-        self.activation_fn = activation_fn
-        self.dueling = dueling
-
-        self.net_args = {
-            "observation_space": self.observation_space,
-            "action_space": self.action_space,
-            "net_arch": self.net_arch,
-            "activation_fn": self.activation_fn,
-            "dueling": self.dueling,
-            "normalize_images": normalize_images,
+        # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
+        self.branch_args = {
+            "dueling": dueling,
             "head": head,
             "head_arch": head_arch,
             "prefix_code": prefix_code,
@@ -507,73 +491,30 @@ class BranchingDQNPolicy(BasePolicy):
             "n_critics": n_critics,
             "anchors": anchors,
         }
-
-        self._build(lr_schedule)
-
-    def _build(self, lr_schedule: Schedule) -> None:
-        """
-        Create the network and the optimizer.
-
-        Put the target network into evaluation mode.
-
-        :param lr_schedule: Learning rate schedule
-            lr_schedule(1) is the initial learning rate
-        """
-        self.q_net = self.make_q_net()
-        self.q_net_target = self.make_q_net()
-        self.q_net_target.load_state_dict(self.q_net.state_dict())
-        self.q_net_target.set_training_mode(False)
-
-        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.q_net.parameters(),
-            lr=lr_schedule(1),
-            **self.optimizer_kwargs,
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=[256, 256] if net_arch is None else net_arch,
+            activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
         )
+
+    @property
+    def dueling(self) -> bool:
+        return bool(self.branch_args["dueling"])
 
     def make_q_net(self) -> BranchingQNetwork:
         # Separate features extractors, otherwise online and target nets would share weights.
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
-        return BranchingQNetwork(**net_args).to(self.device)
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
-
-    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        return self.q_net._predict(obs, deterministic=deterministic)
+        return BranchingQNetwork(**net_args, **self.branch_args).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            dict(
-                net_arch=self.net_args["net_arch"],
-                activation_fn=self.net_args["activation_fn"],
-                dueling=self.net_args["dueling"],
-                head=self.net_args["head"],
-                head_arch=self.net_args["head_arch"],
-                prefix_code=self.net_args["prefix_code"],
-                candidates=self.net_args["candidates"],
-                sweeps=self.net_args["sweeps"],
-                n_critics=self.net_args["n_critics"],
-                anchors=self.net_args["anchors"],
-                lr_schedule=self._dummy_schedule,  # not needed for loading the policy alone
-                optimizer_class=self.optimizer_class,
-                optimizer_kwargs=self.optimizer_kwargs,
-                features_extractor_class=self.features_extractor_class,
-                features_extractor_kwargs=self.features_extractor_kwargs,
-            )
-        )
-        return data
-
-    def set_training_mode(self, mode: bool) -> None:
-        """
-        Put the policy in either training or evaluation mode.
-
-        This affects certain modules, such as batch normalisation and dropout.
-
-        :param mode: if true, set to training mode, else set to evaluation mode
-        """
-        self.q_net.set_training_mode(mode)
-        self.training = mode
+        return {**super()._get_constructor_parameters(), **self.branch_args}
 
 
 MlpPolicy = BranchingDQNPolicy
