@@ -328,48 +328,46 @@ class TrainConfig:
         return cls.from_dict(data)
 
 
-def make_env_fn(config: TrainConfig, stage: str) -> Callable[[], Any]:
-    """A picklable factory of the stage's ``Toss-v0`` (for SubprocVecEnv)."""
-    reward = replace(config.reward, mode="prior" if stage == "prior" else "main")
-    kwargs = {
+def env_kwargs(config: TrainConfig, stage: str) -> dict[str, Any]:
+    """``Toss-v0``'s keyword arguments for a stage of the run."""
+    return {
         "object_name": config.object_name,
         "size_mm": config.size_mm,
         "paper_state": config.paper_state,
         "cpattern": config.cpattern,
         "arm": config.arm,
-        "reward_config": reward,
+        "reward_config": replace(config.reward, mode="prior" if stage == "prior" else "main"),
         "episode_length": config.episode_length,
     }
-    return _EnvFactory(kwargs)
 
 
-class _EnvFactory:
-    def __init__(self, kwargs: dict[str, Any]) -> None:
-        self.kwargs = kwargs
+def _toss_env(**kwargs: Any):
+    """``Toss-v0``, for SB3's ``make_vec_env`` (a module-level function: picklable)."""
+    import multiprocessing
+    import signal
 
-    def __call__(self):
-        import multiprocessing
-        import signal
+    from sb3_toss.envs.toss_env import TossEnv
 
-        from stable_baselines3.common.monitor import Monitor
-
-        if multiprocessing.parent_process() is not None:
-            # A simulator in a subprocess: Ctrl-C is the main process's to handle (it saves
-            # the checkpoint, then closes us); dying of it first would break the pipes.
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-        from sb3_toss.envs.toss_env import TossEnv
-
-        return Monitor(TossEnv(**self.kwargs))
+    if multiprocessing.parent_process() is not None:
+        # A simulator in a subprocess: Ctrl-C is the main process's to handle (it saves
+        # the checkpoint, then closes us); dying of it first would break the pipes.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return TossEnv(**kwargs)
 
 
 def make_vec_env(config: TrainConfig, stage: str, seed_offset: int = 0):
+    """The stage's simulators through SB3's ``make_vec_env`` (each in a ``Monitor``;
+    subprocesses when ``n_envs > 1``)."""
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    fns = [make_env_fn(config, stage) for _ in range(config.n_envs)]
-    vec = SubprocVecEnv(fns) if config.n_envs > 1 else DummyVecEnv(fns)
-    vec.seed(config.seed + seed_offset)
-    return vec
+    return sb3_make_vec_env(
+        _toss_env,
+        n_envs=config.n_envs,
+        seed=config.seed + seed_offset,
+        env_kwargs=env_kwargs(config, stage),
+        vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
+    )
 
 
 def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, stage: str = "main"):
