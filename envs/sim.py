@@ -34,8 +34,20 @@ def _import_pybullet():
 
 
 pb = _import_pybullet()
+from pybullet_utils.bullet_client import BulletClient  # noqa: E402  (after the quiet import)
 
 TIMESTEP = 1.0 / 240.0
+
+
+class _Client(BulletClient):
+    """pybullet's ``BulletClient``, its bound functions kept: its lookup builds a new
+    ``functools.partial`` on every call, which cost 12% of a toss's time."""
+
+    def __getattr__(self, name: str):
+        attribute = super().__getattr__(name)
+        if name != "disconnect":
+            self.__dict__[name] = attribute  # later lookups find it without __getattr__
+        return attribute
 
 
 class Sim:
@@ -49,16 +61,16 @@ class Sim:
     """
 
     def __init__(self, timestep: float = TIMESTEP, gravity: float = -9.81) -> None:
-        self.client = pb.connect(pb.DIRECT)
+        #: pybullet's own client wrapper: every call goes to this simulation
+        self.p = _Client(connection_mode=pb.DIRECT)
+        self.client = self.p._client  # the id, for direct pybullet calls (benchmarks)
         self.timestep = timestep
         self.gravity = gravity
-        pb.setTimeStep(timestep, physicsClientId=self.client)
-        pb.setGravity(0.0, 0.0, gravity, physicsClientId=self.client)
+        self.p.setTimeStep(timestep)
+        self.p.setGravity(0.0, 0.0, gravity)
         # Deterministic pair order makes a replay after restoreState exact; 10 solver
         # iterations (default 50) hold resting boxes and cut the step cost by a third.
-        pb.setPhysicsEngineParameter(
-            deterministicOverlappingPairs=1, numSolverIterations=10, physicsClientId=self.client
-        )
+        self.p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=10)
         self.time = 0.0
         #: called after every physics step when set (recording frames, checking bodies)
         self.on_step: Callable[[], None] | None = None
@@ -68,23 +80,24 @@ class Sim:
         """Disconnect the physics client (idempotent)."""
         if self.client >= 0:
             try:
-                pb.disconnect(physicsClientId=self.client)
+                self.p.disconnect()
             except pb.error:
                 pass
             self.client = -1
 
     def save_state(self) -> int:
         """Snapshot of all body states, for resets without rebuilding."""
-        return pb.saveState(physicsClientId=self.client)
+        return self.p.saveState()
 
     def restore_state(self, state_id: int) -> None:
         """Return every body to a snapshot taken by :meth:`save_state`."""
-        pb.restoreState(stateId=state_id, physicsClientId=self.client)
+        self.p.restoreState(stateId=state_id)
 
     def step(self, n: int = 1) -> None:
         """Advance the physics ``n`` steps."""
+        step = self.p.stepSimulation  # bound once: the wrapper builds a partial per lookup
         for _ in range(n):
-            pb.stepSimulation(physicsClientId=self.client)
+            step()
             if self.on_step is not None:
                 self.on_step()
         self.time += n * self.timestep
@@ -94,13 +107,12 @@ class Sim:
         """Load a URDF shipped in ``sb3_toss/envs/assets`` with a fixed base."""
         path = resources.files("sb3_toss.envs") / "assets" / name
         with resources.as_file(path) as urdf:
-            return pb.loadURDF(
+            return self.p.loadURDF(
                 str(urdf),
                 basePosition=position,
                 baseOrientation=pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
                 useFixedBase=True,
                 flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                physicsClientId=self.client,
             )
 
     def create_box(
@@ -123,38 +135,31 @@ class Sim:
         a constraint ties to the arm: a fixed constraint between a multibody link and a
         maximal-coordinates body drifts by centimetres in PyBullet 3.2.7.
         """
-        col = pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=self.client
-        )
-        vis = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba, physicsClientId=self.client
-        )
-        body = pb.createMultiBody(
+        col = self.p.createCollisionShape(pb.GEOM_BOX, halfExtents=half_extents)
+        vis = self.p.createVisualShape(pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba)
+        body = self.p.createMultiBody(
             baseMass=mass,
             baseCollisionShapeIndex=col,
             baseVisualShapeIndex=vis,
             basePosition=position,
             useMaximalCoordinates=maximal,
-            physicsClientId=self.client,
         )
-        pb.changeDynamics(
+        self.p.changeDynamics(
             body,
             -1,
             lateralFriction=friction,
             restitution=restitution,
             rollingFriction=0.0,
             spinningFriction=spinning,
-            physicsClientId=self.client,
         )
         if ccd:
             radius = 0.5 * float(min(half_extents))
-            pb.changeDynamics(
+            self.p.changeDynamics(
                 body,
                 -1,
                 ccdSweptSphereRadius=radius,
                 contactProcessingThreshold=0.0,
                 activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
-                physicsClientId=self.client,
             )
         return body
 
@@ -166,56 +171,48 @@ class Sim:
         rgba: Sequence[float] = (0.7, 0.72, 0.75, 1.0),
     ) -> int:
         """A static upright cylinder."""
-        col = pb.createCollisionShape(
-            pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=self.client
-        )
-        vis = pb.createVisualShape(
+        col = self.p.createCollisionShape(pb.GEOM_CYLINDER, radius=radius, height=height)
+        vis = self.p.createVisualShape(
             pb.GEOM_CYLINDER,
             radius=radius,
             length=height,
             rgbaColor=rgba,
-            physicsClientId=self.client,
         )
-        return pb.createMultiBody(
+        return self.p.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=col,
             baseVisualShapeIndex=vis,
             basePosition=position,
             useMaximalCoordinates=True,
-            physicsClientId=self.client,
         )
 
     def set_friction(self, body: int, link: int, friction: float) -> None:
-        pb.changeDynamics(body, link, lateralFriction=friction, physicsClientId=self.client)
+        self.p.changeDynamics(body, link, lateralFriction=friction)
 
     def set_mass(self, body: int, mass: float) -> None:
         """Change a body's mass; 0 makes it static (PyBullet then skips it in the solver)."""
-        pb.changeDynamics(body, -1, mass=float(mass), physicsClientId=self.client)
+        self.p.changeDynamics(body, -1, mass=float(mass))
 
     def sleep(self, body: int) -> None:
         """Put a resting body to sleep; any contact wakes it (saves solver time)."""
-        pb.changeDynamics(
-            body, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=self.client
-        )
+        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_SLEEP)
 
     def wake(self, body: int) -> None:
-        pb.changeDynamics(
-            body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP, physicsClientId=self.client
-        )
+        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
 
     def set_color(self, body: int, rgba: Sequence[float], link: int = -1) -> None:
-        pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=self.client)
+        self.p.changeVisualShape(body, link, rgbaColor=rgba)
 
     def pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         """Base position and quaternion (x, y, z, w) of a body."""
-        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        pos, orn = self.p.getBasePositionAndOrientation(body)
         return np.asarray(pos), np.asarray(orn)
 
     def set_pose(
         self, body: int, position: Sequence[float], orientation: Sequence[float] = (0, 0, 0, 1)
     ) -> None:
-        pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
-        pb.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
+        self.p.resetBasePositionAndOrientation(body, position, orientation)
+        self.p.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
 
     def step_driven(
         self, drives: Sequence[tuple[int, int, list[float]]], step: int, n: int = 1
@@ -226,17 +223,17 @@ class Sim:
         of ``rows`` (13 floats a row: position, quaternion, linear and angular velocity,
         flattened) is set as the body's base pose and velocity before the step.
         """
-        c = self.client
-        reset_pose, reset_velocity = pb.resetBasePositionAndOrientation, pb.resetBaseVelocity
+        # Bound once: the wrapper builds a partial per lookup, and this is the hot loop.
+        p = self.p
+        reset_pose, reset_velocity = p.resetBasePositionAndOrientation, p.resetBaseVelocity
+        step_simulation = p.stepSimulation
         for k in range(step, step + n):
             for body, first, rows in drives:
                 if k >= first:
                     i = 13 * (k - first)
-                    reset_pose(body, rows[i : i + 3], rows[i + 3 : i + 7], physicsClientId=c)
-                    reset_velocity(
-                        body, rows[i + 7 : i + 10], rows[i + 10 : i + 13], physicsClientId=c
-                    )
-            pb.stepSimulation(physicsClientId=c)
+                    reset_pose(body, rows[i : i + 3], rows[i + 3 : i + 7])
+                    reset_velocity(body, rows[i + 7 : i + 10], rows[i + 10 : i + 13])
+            step_simulation()
             if self.on_step is not None:
                 self.on_step()
         self.time += n * self.timestep
@@ -245,73 +242,66 @@ class Sim:
         self, body: int, link: int, mass: float, inertia_diagonal: Sequence[float]
     ) -> None:
         """Change a link's mass and principal inertias, without velocity damping."""
-        pb.changeDynamics(
+        self.p.changeDynamics(
             body,
             link,
             mass=float(mass),
             localInertiaDiagonal=list(inertia_diagonal),
             linearDamping=0.0,
             angularDamping=0.0,
-            physicsClientId=self.client,
         )
 
     def set_velocity(self, body: int, linear: Sequence[float], angular: Sequence[float]) -> None:
-        pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
+        self.p.resetBaseVelocity(body, linear, angular)
 
     def velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
-        lin, ang = pb.getBaseVelocity(body, physicsClientId=self.client)
+        lin, ang = self.p.getBaseVelocity(body)
         return np.asarray(lin), np.asarray(ang)
 
     def motion(self, body: int) -> tuple[tuple, tuple, tuple]:
         """Base position, linear and angular velocity as plain tuples (for hot loops)."""
-        pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
-        lin, ang = pb.getBaseVelocity(body, physicsClientId=self.client)
+        pos, _ = self.p.getBasePositionAndOrientation(body)
+        lin, ang = self.p.getBaseVelocity(body)
         return pos, lin, ang
 
     def contact_bodies(self, body: int) -> set[tuple[int, int]]:
         """(other body, other link) pairs currently touching ``body``."""
-        return {(c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)}
+        return {(c[2], c[4]) for c in self.p.getContactPoints(bodyA=body)}
 
     def contact_links(self, body: int) -> set[tuple[int, int, int]]:
         """(own link, other body, other link) triples of ``body``'s current contacts."""
-        return {
-            (c[3], c[2], c[4]) for c in pb.getContactPoints(bodyA=body, physicsClientId=self.client)
-        }
+        return {(c[3], c[2], c[4]) for c in self.p.getContactPoints(bodyA=body)}
 
     def touching(self, body_a: int, body_b: int) -> bool:
-        return bool(pb.getContactPoints(body_a, body_b, physicsClientId=self.client))
+        return bool(self.p.getContactPoints(body_a, body_b))
 
     def set_collision(self, body_a: int, link_a: int, body_b: int, link_b: int, on: bool) -> None:
-        pb.setCollisionFilterPair(
-            body_a, body_b, link_a, link_b, int(on), physicsClientId=self.client
-        )
+        self.p.setCollisionFilterPair(body_a, body_b, link_a, link_b, int(on))
 
     # -- articulated bodies -------------------------------------------------------
     def joint_names(self, body: int) -> list[str]:
-        n = pb.getNumJoints(body, physicsClientId=self.client)
-        return [pb.getJointInfo(body, j, physicsClientId=self.client)[1].decode() for j in range(n)]
+        n = self.p.getNumJoints(body)
+        return [self.p.getJointInfo(body, j)[1].decode() for j in range(n)]
 
     def link_pose(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
         """World pose of a link frame (the URDF link origin, not its centre of mass)."""
-        state = pb.getLinkState(
-            body, link, computeForwardKinematics=True, physicsClientId=self.client
-        )
+        state = self.p.getLinkState(body, link, computeForwardKinematics=True)
         return np.asarray(state[4]), np.asarray(state[5])
 
     def link_velocity(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
-        state = pb.getLinkState(body, link, computeLinkVelocity=True, physicsClientId=self.client)
+        state = self.p.getLinkState(body, link, computeLinkVelocity=True)
         return np.asarray(state[6]), np.asarray(state[7])
 
     def reset_joints(self, body: int, joints: Sequence[int], positions: Sequence[float]) -> None:
         for j, q in zip(joints, positions, strict=True):
-            pb.resetJointState(body, j, float(q), 0.0, physicsClientId=self.client)
+            self.p.resetJointState(body, j, float(q), 0.0)
 
     def joint_positions(self, body: int, joints: Sequence[int]) -> np.ndarray:
-        states = pb.getJointStates(body, joints, physicsClientId=self.client)
+        states = self.p.getJointStates(body, joints)
         return np.array([s[0] for s in states])
 
     def joint_velocities(self, body: int, joints: Sequence[int]) -> np.ndarray:
-        states = pb.getJointStates(body, joints, physicsClientId=self.client)
+        states = self.p.getJointStates(body, joints)
         return np.array([s[1] for s in states])
 
     def drive_joints(
@@ -326,7 +316,7 @@ class Sim:
     ) -> None:
         """Joint motors track a position and velocity set-point (one trajectory sample)."""
         n = len(joints)
-        pb.setJointMotorControlArray(
+        self.p.setJointMotorControlArray(
             body,
             joints,
             pb.POSITION_CONTROL,
@@ -335,18 +325,16 @@ class Sim:
             forces=forces,
             positionGains=[position_gain] * n,
             velocityGains=[velocity_gain] * n,
-            physicsClientId=self.client,
         )
 
     def set_joint_damping(self, body: int, joints: Sequence[int], damping: float) -> None:
         for j in joints:
-            pb.changeDynamics(
+            self.p.changeDynamics(
                 body,
                 j,
                 jointDamping=damping,
                 linearDamping=0.0,
                 angularDamping=0.0,
-                physicsClientId=self.client,
             )
 
     # -- constraints ----------------------------------------------------------------
@@ -357,7 +345,7 @@ class Sim:
 
         ``parent_pivot`` is in the parent link's centre-of-mass frame, as PyBullet takes it.
         """
-        cid = pb.createConstraint(
+        cid = self.p.createConstraint(
             parent,
             parent_link,
             child,
@@ -366,9 +354,8 @@ class Sim:
             (0, 0, 0),
             parent_pivot,
             (0, 0, 0),
-            physicsClientId=self.client,
         )
-        pb.changeConstraint(cid, maxForce=0.0, physicsClientId=self.client)
+        self.p.changeConstraint(cid, maxForce=0.0)
         return cid
 
     def set_constraint(
@@ -384,7 +371,7 @@ class Sim:
             kwargs["jointChildPivot"] = child_pivot
         if child_orientation is not None:
             kwargs["jointChildFrameOrientation"] = child_orientation
-        pb.changeConstraint(cid, maxForce=float(max_force), physicsClientId=self.client, **kwargs)
+        self.p.changeConstraint(cid, maxForce=float(max_force), **kwargs)
 
     # -- camera -----------------------------------------------------------------------
     def camera(
@@ -403,18 +390,15 @@ class Sim:
         Uses the CPU tiny renderer, so it works headless. Segmentation holds body ids
         (background -1).
         """
-        view = pb.computeViewMatrix(eye, target, up, physicsClientId=self.client)
-        proj = pb.computeProjectionMatrixFOV(
-            fov, width / height, near, far, physicsClientId=self.client
-        )
-        _, _, rgba, depth, seg = pb.getCameraImage(
+        view = self.p.computeViewMatrix(eye, target, up)
+        proj = self.p.computeProjectionMatrixFOV(fov, width / height, near, far)
+        _, _, rgba, depth, seg = self.p.getCameraImage(
             width,
             height,
             view,
             proj,
             renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-            physicsClientId=self.client,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
         d = np.asarray(depth, dtype=np.float64).reshape(height, width)
