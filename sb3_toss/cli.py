@@ -15,7 +15,17 @@ from collections.abc import Sequence
 
 from sb3_toss.errors import UsageError
 
-COMMANDS = ("demo", "train", "pt_table", "evaluate", "arrange", "render", "tune", "export")
+COMMANDS = (
+    "demo",
+    "train",
+    "pt_table",
+    "evaluate",
+    "arrange",
+    "render",
+    "tune",
+    "export",
+    "reproduce",
+)
 
 __all__ = ["UsageError", "build_parser", "main"]
 

@@ -1,0 +1,158 @@
+"""``sb3-toss reproduce``: the paper's tables and figures, rebuilt, in one report.
+
+Every stage is one of the other subcommands run in this process, writing into the report
+folder; a stage whose output exists is skipped, an interrupted training resumes from its
+checkpoint, so a stopped ``reproduce`` continues where it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from sb3_toss.errors import UsageError
+
+from .pt_table import check_output
+
+TRAINED = ("O1", "O2", "O3")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much each stage does (``--quick`` or the paper's)."""
+
+    episodes: int | None  # main-stage episodes per object (None: the paper's 1000)
+    trials: int  # pt-table tosses per C-pattern
+    eval_seeds: int  # evaluate: repetitions of the 48 environments
+    arrange_trials: int  # arrange: trials per policy pattern
+    per_slot: int  # toss accuracy: greedy tosses per slot
+
+
+QUICK = Budget(episodes=100, trials=5, eval_seeds=1, arrange_trials=2, per_slot=3)
+FULL = Budget(episodes=None, trials=10, eval_seeds=3, arrange_trials=10, per_slot=15)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="train what is needed and rebuild the paper's tables and figures in one report",
+        description="Fig. 5a, Table I, Fig. 5b, the P3/P6/P9 arrangement, Table II and the "
+        "toss accuracy per slot, beside the paper's values, as report.html and report.md.",
+    )
+    p.add_argument("--out", default="report", help="report folder (default report/)")
+    p.add_argument("--quick", action="store_true", help="small budgets (minutes), labelled quick")
+    p.add_argument("--objects", nargs="+", default=list(TRAINED), help="trained objects (O1 O2 O3)")
+    p.add_argument("--seeds", type=int, default=1, help="training seeds (spread shown)")
+    p.add_argument("--n-envs", type=int, default=2, help="simulators per training run (2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def _stages(args: argparse.Namespace, budget: Budget, out: Path) -> list[tuple[str, Path, list]]:
+    """(label, the file that marks it done, argv) for every stage of every seed."""
+    stages = []
+    for seed in range(args.seeds):
+        root = out / f"seed{seed}"
+        models = [f"{o}={root / 'runs' / o / 'model.zip'}" for o in args.objects]
+        for obj in args.objects:
+            run = root / "runs" / obj
+            argv = ["train", "--object", obj, "--seed", str(seed), "--run-dir", str(run)]
+            argv += ["--n-envs", str(args.n_envs), "--no-progress"]
+            if budget.episodes is not None:
+                argv += ["--episodes", str(budget.episodes)]
+            stages.append((f"train {obj} seed {seed}", run / "model.zip", argv))
+        first = args.objects[0]
+        common = ["--models", *models, "--seed", str(seed), "--no-progress"]
+        stages.append(
+            (
+                f"Tables I and II seed {seed}",
+                root / "table2.csv",
+                ["pt-table", *common, "--object", first, "--trials", str(budget.trials)]
+                + ["--objects", *args.objects, "U1", "U2", "U3"]
+                + ["--out", str(root / "table1.csv"), "--out2", str(root / "table2.csv")],
+            )
+        )
+        stages.append(
+            (
+                f"Fig. 5b seed {seed}",
+                root / "evaluate.csv",
+                ["evaluate", *common, "--object", first, "--table", str(root / "table1.csv")]
+                + ["--seeds", str(budget.eval_seeds), "--out", str(root / "evaluate.csv")]
+                + ["--plot", str(root / "fig5b.png")],
+            )
+        )
+        stages.append(
+            (
+                f"arrangement seed {seed}",
+                root / "arrange.csv",
+                # The paper's ranking, so that P3, P6 and P9 toss the paper's C-patterns
+                # (a measured table may rank fewer distinct patterns).
+                ["arrange", *common, "--object", first, "--table", "paper"]
+                + ["--compare", "P3", "P6", "P9", "--trials", str(budget.arrange_trials)]
+                + ["--out", str(root / "arrange.csv")],
+            )
+        )
+        stages.append((f"toss accuracy seed {seed}", root / "accuracy.csv", ["accuracy", seed]))
+    return stages
+
+
+def run(args: argparse.Namespace) -> int:
+    from sb3_toss.objects import get_object
+
+    if not 1 <= args.seeds <= 10:
+        raise UsageError(f"--seeds {args.seeds}: must be 1 to 10")
+    if args.n_envs < 1:
+        raise UsageError(f"--n-envs {args.n_envs}: must be at least 1")
+    names = [get_object(o).name for o in args.objects]
+    bad = [n for n in names if n not in TRAINED]
+    if bad or len(set(names)) != len(names):
+        raise UsageError(f"--objects {' '.join(args.objects)}: distinct trained objects (O1-O3)")
+    args.objects = names
+    check_output(args.out, "--out", folder=True)
+    out = Path(args.out)
+    budget = QUICK if args.quick else FULL
+    stages = _stages(args, budget, out)
+
+    from tqdm import tqdm
+
+    from sb3_toss.cli import main
+    from sb3_toss.report import build_report, slot_accuracy
+
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    bar = tqdm(stages, desc="reproduce", unit="stage", disable=args.no_progress)
+    for label, done, argv in bar:
+        bar.set_postfix_str(label)
+        if done.exists():
+            continue  # finished in an earlier call
+        if argv[0] == "accuracy":
+            seed = argv[1]
+            root = out / f"seed{seed}"
+            models = {o: root / "runs" / o / "model.zip" for o in args.objects}
+            slot_accuracy(models, budget.per_slot, seed).to_csv(done, index=False)
+            continue
+        if argv[0] == "train" and (done.parent / "checkpoint" / "state.json").exists():
+            argv = ["train", "--resume", str(done.parent), "--no-progress"]
+        code = main([str(a) for a in argv])
+        if code != 0:
+            raise UsageError(f"stage '{label}' failed (exit {code}); rerun to continue")
+    elapsed = time.perf_counter() - started
+    commands = [
+        "sb3-toss " + " ".join(map(str, argv))
+        if argv[0] != "accuracy"
+        else f"# toss accuracy per slot, seed {argv[1]}: sb3_toss.report.slot_accuracy"
+        for _, _, argv in stages
+    ]
+    html, md = build_report(
+        out,
+        args.objects,
+        args.seeds,
+        quick=args.quick,
+        budget=budget,
+        seconds=elapsed,
+        commands=commands,
+    )
+    print(f"report: {html} and {md} ({elapsed / 60:.1f} min this call)")
+    return 0
