@@ -40,8 +40,16 @@ TIMESTEP = 1.0 / 240.0
 
 
 class _Client(BulletClient):
-    """pybullet's ``BulletClient``, its bound functions kept: its lookup builds a new
-    ``functools.partial`` on every call, which cost 12% of a toss's time."""
+    """pybullet's ``BulletClient`` on a DIRECT simulation, its bound functions kept: its
+    lookup builds a new ``functools.partial`` on every call, which cost 12% of a toss's
+    time."""
+
+    def __init__(self) -> None:
+        # BulletClient's own __init__ passes options="", which makes pybullet print
+        # "argv[0]=" on every connect; the rest is what it sets.
+        self._shapes: dict = {}
+        self._pid = os.getpid()
+        self._client = pb.connect(pb.DIRECT)
 
     def __getattr__(self, name: str):
         attribute = super().__getattr__(name)
@@ -62,7 +70,7 @@ class Sim:
 
     def __init__(self, timestep: float = TIMESTEP, gravity: float = -9.81) -> None:
         #: pybullet's own client wrapper: every call goes to this simulation
-        self.p = _Client(connection_mode=pb.DIRECT)
+        self.p = _Client()
         self.client = self.p._client  # the id, for direct pybullet calls (benchmarks)
         self.timestep = timestep
         self.gravity = gravity
