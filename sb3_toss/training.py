@@ -50,6 +50,15 @@ PAPER_LEARNER: dict[str, Any] = {
 
 DEFAULT_RELABEL_RATIO = 0.8
 
+#: TrainConfig fields that are BranchingDQN arguments of the same name, passed through as
+#: they are (``TrainConfig.algo_kwargs``); their defaults are checked against BranchingDQN's
+#: own (the paper's) in the tests, so the two cannot drift apart
+ALGO_FIELDS = (
+    "learning_rate", "gamma", "batch_size", "buffer_size", "learning_starts",
+    "target_update_interval", "exploration_initial_eps", "exploration_final_eps",
+    "exploration_fraction", "td_target", "branch_exploration",
+)  # fmt: skip
+
 # Settings by the JSON type they take (checked strictly: a bool is not a number, 1e3 is not
 # an integer, "yes" is not a bool), so a hand-edited config fails up front with its name.
 _INTS = (
@@ -272,6 +281,10 @@ class TrainConfig:
                 "0 <= final <= initial <= 1"
             )
 
+    def algo_kwargs(self) -> dict[str, Any]:
+        """The BranchingDQN keyword arguments this config sets (:data:`ALGO_FIELDS`)."""
+        return {name: getattr(self, name) for name in ALGO_FIELDS}
+
     @property
     def relabel(self) -> float:
         """The share of main-stage minibatches relabelled (``relabel_ratio`` resolved)."""
@@ -389,19 +402,9 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
     model = BranchingDQN(
         "MlpPolicy",
         env,
-        learning_rate=config.learning_rate,
-        gamma=config.gamma,
-        batch_size=config.batch_size,
-        buffer_size=config.buffer_size,
-        learning_starts=config.learning_starts,
-        target_update_interval=config.target_update_interval,
-        exploration_initial_eps=config.exploration_initial_eps,
-        exploration_final_eps=config.exploration_final_eps,
-        exploration_fraction=config.exploration_fraction,
+        **config.algo_kwargs(),
         # The same gradient steps per toss whatever the number of parallel simulators.
         gradient_steps=config.gradient_steps * config.n_envs,
-        td_target=config.td_target,
-        branch_exploration=config.branch_exploration,
         policy_kwargs={
             "net_arch": list(config.net_arch),
             "dueling": config.dueling,

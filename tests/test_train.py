@@ -338,3 +338,19 @@ def test_train_flags_an_sb3_user_looks_for(tmp_path, run_cli):
     assert evaluations["successes"].shape == (2, 1)  # from info["is_success"]
     assert (tmp_path / "run" / "eval" / "best_model.zip").exists()
     assert list((tmp_path / "tb2").iterdir()) and not (tmp_path / "run" / "tb").exists()
+
+
+def test_the_paper_learner_config_passes_branching_dqns_own_defaults():
+    """One source of the paper's settings: TrainConfig with PAPER_LEARNER hands
+    BranchingDQN exactly the defaults BranchingDQN itself has."""
+    import inspect
+
+    from sb3_toss.training import ALGO_FIELDS, PAPER_LEARNER
+
+    defaults = inspect.signature(BranchingDQN.__init__).parameters
+    kwargs = replace(TrainConfig(), **PAPER_LEARNER).algo_kwargs()
+    assert set(kwargs) == set(ALGO_FIELDS)
+    assert kwargs == {name: defaults[name].default for name in ALGO_FIELDS}
+    # ... and the run defaults differ from them only where the docs say they do.
+    changed = {k for k, v in TrainConfig().algo_kwargs().items() if v != defaults[k].default}
+    assert changed == {"gamma", "exploration_fraction", "branch_exploration"}
