@@ -22,14 +22,13 @@ import json
 import time
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
+from sb3_toss.accuracy import slot_accuracy
 from sb3_toss.envs.relabel import RelabelReplayBuffer
-from sb3_toss.patterns import classify_slot
 
 CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
 PER_FACTOR = {"branch_exploration": "independent", "exploration_fraction": 0.5}
@@ -130,18 +129,8 @@ def score(model: BranchingDQN, args: argparse.Namespace, seed: int) -> tuple[flo
                 obs, _ = env.reset()
         env.close()
         return hits / args.eval, []
-    env = gym.make("sb3_toss/Toss-v0", object_name=args.object).unwrapped
-    env.reset(seed=1000 + seed)
-    rows = np.zeros(4)
-    for r in range(4):
-        for c in range(5):
-            empty = classify_slot(np.zeros((4, 5), dtype=bool), r, c).name
-            for _ in range(args.per_slot):
-                obs, _ = env.reset(options={"slot": (r, c), "cpattern": empty})
-                action, _ = model.predict(obs, deterministic=True)
-                rows[r] += bool(env.step(action)[4]["in_slot"])
-    env.close()
-    rows /= 5 * args.per_slot
+    table = slot_accuracy(model, {"object_name": args.object}, args.per_slot, 1000 + seed)
+    rows = (table.groupby("row")["in_slot"].sum() / (5 * args.per_slot)).to_numpy()
     return float(rows.mean()), rows.round(3).tolist()
 
 

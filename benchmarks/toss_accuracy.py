@@ -18,18 +18,12 @@ import json
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
+from sb3_toss.accuracy import slot_accuracy
 from sb3_toss.models import load_toss_model
-from sb3_toss.patterns import classify_slot
-
-
-def empty_pattern(slot: tuple[int, int]) -> str:
-    """The C-pattern of ``slot`` with no neighbouring boxes."""
-    return classify_slot(np.zeros((4, 5), dtype=bool), *slot).name
 
 
 def run_config(model_path: Path) -> dict:
@@ -63,33 +57,20 @@ def main() -> None:
     else:
         kwargs["object_name"] = args.object or config.get("object_name", "O1")
     try:
-        env = gym.make("sb3_toss/Toss-v0", **kwargs).unwrapped
         model = load_toss_model(path)  # nothing in the file is unpickled
+        t0 = time.perf_counter()
+        per_slot = args.tosses if kwargs["paper_state"] else args.per_slot
+        table = slot_accuracy(model, kwargs, per_slot, args.seed)
     except (ValueError, KeyError, OSError) as exc:  # a bad object or a file that is no model
         parser.error(f"{path}: {exc}")
-    t0 = time.perf_counter()
-    env.reset(seed=args.seed)
-    if kwargs["paper_state"]:
-        slots = [tuple(env.target_slot)]
-        per_slot = args.tosses
-    else:
-        slots = [(r, c) for r in range(4) for c in range(5)]
-        per_slot = args.per_slot
-    hits = np.zeros((4, 5))
-    tosses = np.zeros((4, 5))
-    for slot in slots:
-        for _ in range(per_slot):
-            obs, _ = env.reset(options={"slot": slot, "cpattern": empty_pattern(slot)})
-            action, _ = model.predict(obs, deterministic=True)
-            info = env.step(action)[4]
-            hits[slot] += bool(info["in_slot"])
-            tosses[slot] += 1
-    env.close()
+    hits, tosses = np.zeros((4, 5)), np.zeros((4, 5))
+    for row in table.itertuples():
+        hits[row.row, row.col], tosses[row.row, row.col] = row.in_slot, row.tosses
     label = kwargs.get("object_name") or "box " + "x".join(f"{v:g}" for v in kwargs["size_mm"])
     print(f"{path}: {label}, {kwargs['arm']}, {int(tosses.sum())} greedy tosses")
     if kwargs["paper_state"]:
-        slot = slots[0]
-        print(f"slot {slot} (C1F1M0): {hits[slot] / tosses[slot]:.1%} in slot")
+        row = table.iloc[0]
+        print(f"slot ({row.row}, {row.col}) (C1F1M0): {row.in_slot / row.tosses:.1%} in slot")
     else:
         rate = hits / tosses
         print("in slot per slot (row 0 nearest the arm):")

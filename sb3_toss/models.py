@@ -48,7 +48,15 @@ _POLICY_KWARGS = ("net_arch", "dueling", "head", "candidates", "sweeps", "n_crit
 
 def read_data(path: str | Path) -> dict[str, Any]:
     """The plain JSON fields of an SB3 ``.zip`` (pickled entries left out, never run)."""
-    path = Path(path)
+    return {k: v for k, v in _read_raw(Path(path)).items() if not _pickled(v)}
+
+
+def _pickled(value: Any) -> bool:
+    return isinstance(value, dict) and ":serialized:" in value
+
+
+def _read_raw(path: Path) -> dict[str, Any]:
+    """The ``data`` file as JSON, pickled entries still encoded (never decoded here)."""
     if not path.is_file():
         raise UsageError(f"model file {str(path)!r} not found")
     try:
@@ -58,7 +66,7 @@ def read_data(path: str | Path) -> dict[str, Any]:
         raise UsageError(f"{path}: not an SB3 model ({_first_line(exc)})") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: not an SB3 model (its data is not an object)")
-    return {k: v for k, v in data.items() if not (isinstance(v, dict) and ":serialized:" in v)}
+    return data
 
 
 def _first_line(exc: BaseException) -> str:
@@ -66,14 +74,12 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
-def _toss_spaces(path: Path) -> tuple[Any, Any]:
-    """Toss-v0's spaces, checked against what the file records of them."""
+def _toss_spaces(raw: dict[str, Any], path: Path) -> tuple[Any, Any]:
+    """Toss-v0's spaces, checked against the plain fields SB3 records of the pickled ones."""
     from gymnasium import spaces
 
     from sb3_toss.envs.toss_env import ACTION_NVEC
 
-    with zipfile.ZipFile(path) as archive:
-        raw = json.loads(archive.read("data"))
     obs, act = raw.get("observation_space"), raw.get("action_space")
     shape = obs.get("_shape") if isinstance(obs, dict) else None
     nvec = act.get("nvec") if isinstance(act, dict) else None
@@ -108,8 +114,9 @@ def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu"
             return BranchingDQN.load(path, device=device)
         except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
             raise UsageError(f"{path}: not a BranchingDQN model ({_first_line(exc)})") from None
-    data = read_data(path)
-    observation_space, action_space = _toss_spaces(path)
+    raw = _read_raw(path)
+    data = {k: v for k, v in raw.items() if not _pickled(v)}
+    observation_space, action_space = _toss_spaces(raw, path)
     kwargs = data.get("policy_kwargs") or {}
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(_POLICY_KWARGS):
         raise UsageError(

@@ -27,41 +27,16 @@ PAPER_CHOICE = "P6"
 
 
 def slot_accuracy(models: dict[str, Path], per_slot: int, seed: int) -> pd.DataFrame:
-    """Greedy tosses at every slot with no neighbouring boxes, per trained object.
-
-    :param models: object name -> model file
-    :param per_slot: tosses per slot (random grasps)
-    :param seed: seed of the grasps
-    :return: one row per (object, row, col): tosses and tosses in slot
-    """
-    import numpy as np
-
-    from sb3_toss.envs.toss_env import TossEnv
+    """:func:`sb3_toss.accuracy.slot_accuracy` for each trained object's model, one table."""
+    from sb3_toss.accuracy import slot_accuracy as per_object
     from sb3_toss.models import load_toss_model
-    from sb3_toss.patterns import classify_slot
 
-    records = []
+    frames = []
     for name, path in models.items():
         model = load_toss_model(path)
-        paper_state = model.observation_space.shape == (4,)
-        env = TossEnv(object_name=name, paper_state=paper_state)
-        env.reset(seed=seed)
-        for r in range(ROWS):
-            for c in range(COLS):
-                if paper_state and (r, c) != tuple(env.target_slot):
-                    continue
-                pattern = classify_slot(np.zeros((ROWS, COLS), dtype=bool), r, c).name
-                hits = 0
-                for _ in range(per_slot):
-                    options = {"cpattern": pattern, "slot": (r, c)}
-                    obs, _ = env.reset(options=options)
-                    action, _ = model.predict(obs, deterministic=True)
-                    hits += bool(env.step(action)[4]["in_slot"])
-                records.append(
-                    {"object": name, "row": r, "col": c, "tosses": per_slot, "in_slot": hits}
-                )
-        env.close()
-    return pd.DataFrame(records)
+        kwargs = {"object_name": name, "paper_state": model.observation_space.shape == (4,)}
+        frames.append(per_object(model, kwargs, per_slot, seed).assign(object=name))
+    return pd.concat(frames)[["object", "row", "col", "tosses", "in_slot"]]
 
 
 # --------------------------------------------------------------------------- aggregation

@@ -50,8 +50,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _stages(args: argparse.Namespace, budget: Budget, out: Path) -> list[tuple[str, Path, list]]:
-    """(label, the file that marks it done, argv) for every stage of every seed."""
+@dataclass(frozen=True)
+class Stage:
+    """One step of the report: a subcommand's argv, or (``seed`` set) the toss accuracy."""
+
+    label: str
+    done: Path  # the file that marks it finished
+    argv: tuple[str, ...] = ()
+    seed: int | None = None
+
+    @property
+    def command(self) -> str:
+        if self.seed is not None:
+            return f"# toss accuracy per slot, seed {self.seed}: sb3_toss.report.slot_accuracy"
+        return "sb3-toss " + " ".join(self.argv)
+
+
+def _stages(args: argparse.Namespace, budget: Budget, out: Path) -> list[Stage]:
+    """Every stage of every seed, in order."""
     stages = []
     for seed in range(args.seeds):
         root = out / f"seed{seed}"
@@ -62,39 +78,26 @@ def _stages(args: argparse.Namespace, budget: Budget, out: Path) -> list[tuple[s
             argv += ["--n-envs", str(args.n_envs), "--no-progress"]
             if budget.episodes is not None:
                 argv += ["--episodes", str(budget.episodes)]
-            stages.append((f"train {obj} seed {seed}", run / "model.zip", argv))
+            stages.append(Stage(f"train {obj} seed {seed}", run / "model.zip", tuple(argv)))
         first = args.objects[0]
         common = ["--models", *models, "--seed", str(seed), "--no-progress"]
-        stages.append(
-            (
-                f"Tables I and II seed {seed}",
-                root / "table2.csv",
-                ["pt-table", *common, "--object", first, "--trials", str(budget.trials)]
-                + ["--objects", *args.objects, "U1", "U2", "U3"]
-                + ["--out", str(root / "table1.csv"), "--out2", str(root / "table2.csv")],
-            )
-        )
-        stages.append(
-            (
-                f"Fig. 5b seed {seed}",
-                root / "evaluate.csv",
-                ["evaluate", *common, "--object", first, "--table", str(root / "table1.csv")]
-                + ["--seeds", str(budget.eval_seeds), "--out", str(root / "evaluate.csv")]
-                + ["--plot", str(root / "fig5b.png")],
-            )
-        )
-        stages.append(
-            (
-                f"arrangement seed {seed}",
-                root / "arrange.csv",
-                # The paper's ranking, so that P3, P6 and P9 toss the paper's C-patterns
-                # (a measured table may rank fewer distinct patterns).
-                ["arrange", *common, "--object", first, "--table", "paper"]
-                + ["--compare", "P3", "P6", "P9", "--trials", str(budget.arrange_trials)]
-                + ["--out", str(root / "arrange.csv")],
-            )
-        )
-        stages.append((f"toss accuracy seed {seed}", root / "accuracy.csv", ["accuracy", seed]))
+        tables = ["pt-table", *common, "--object", first, "--trials", str(budget.trials)]
+        tables += ["--objects", *args.objects, "U1", "U2", "U3"]
+        tables += ["--out", str(root / "table1.csv"), "--out2", str(root / "table2.csv")]
+        evaluate = ["evaluate", *common, "--object", first, "--table", str(root / "table1.csv")]
+        evaluate += ["--seeds", str(budget.eval_seeds), "--out", str(root / "evaluate.csv")]
+        evaluate += ["--plot", str(root / "fig5b.png")]
+        # The paper's ranking, so that P3, P6 and P9 toss the paper's C-patterns (a measured
+        # table may rank fewer distinct patterns).
+        arrange = ["arrange", *common, "--object", first, "--table", "paper"]
+        arrange += ["--compare", "P3", "P6", "P9", "--trials", str(budget.arrange_trials)]
+        arrange += ["--out", str(root / "arrange.csv")]
+        stages += [
+            Stage(f"Tables I and II seed {seed}", root / "table2.csv", tuple(tables)),
+            Stage(f"Fig. 5b seed {seed}", root / "evaluate.csv", tuple(evaluate)),
+            Stage(f"arrangement seed {seed}", root / "arrange.csv", tuple(arrange)),
+            Stage(f"toss accuracy seed {seed}", root / "accuracy.csv", seed=seed),
+        ]
     return stages
 
 
@@ -123,28 +126,24 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     bar = tqdm(stages, desc="reproduce", unit="stage", disable=args.no_progress)
-    for label, done, argv in bar:
-        bar.set_postfix_str(label)
-        if done.exists():
+    for stage in bar:
+        bar.set_postfix_str(stage.label)
+        if stage.done.exists():
             continue  # finished in an earlier call
-        if argv[0] == "accuracy":
-            seed = argv[1]
-            root = out / f"seed{seed}"
+        if stage.seed is not None:
+            root = out / f"seed{stage.seed}"
             models = {o: root / "runs" / o / "model.zip" for o in args.objects}
-            slot_accuracy(models, budget.per_slot, seed).to_csv(done, index=False)
+            table = slot_accuracy(models, budget.per_slot, stage.seed)
+            table.to_csv(stage.done, index=False)
             continue
-        if argv[0] == "train" and (done.parent / "checkpoint" / "state.json").exists():
-            argv = ["train", "--resume", str(done.parent), "--no-progress"]
-        code = main([str(a) for a in argv])
+        argv = list(stage.argv)
+        if argv[0] == "train" and (stage.done.parent / "checkpoint" / "state.json").exists():
+            argv = ["train", "--resume", str(stage.done.parent), "--no-progress"]
+        code = main(argv)
         if code != 0:
-            raise UsageError(f"stage '{label}' failed (exit {code}); rerun to continue")
+            raise UsageError(f"stage '{stage.label}' failed (exit {code}); rerun to continue")
     elapsed = time.perf_counter() - started
-    commands = [
-        "sb3-toss " + " ".join(map(str, argv))
-        if argv[0] != "accuracy"
-        else f"# toss accuracy per slot, seed {argv[1]}: sb3_toss.report.slot_accuracy"
-        for _, _, argv in stages
-    ]
+    commands = [stage.command for stage in stages]
     html, md = build_report(
         out,
         args.objects,

@@ -1,0 +1,42 @@
+"""Toss accuracy per slot: greedy tosses at every slot with no neighbouring boxes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+
+def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: int) -> pd.DataFrame:
+    """Greedy tosses with random grasps at every slot of the 4 x 5 grid, no neighbouring
+    boxes (C1F1M0 inside, C2F2M0 along a wall, C3F3M0 in a corner); a paper-state model
+    (4-value observation) tosses at its one slot only.
+
+    :param model: anything with SB3's ``predict``, trained on Toss-v0
+    :param env_kwargs: ``TossEnv`` arguments (object or size, arm, ``paper_state``)
+    :param per_slot: tosses per slot
+    :param seed: seed of the scenes and grasps
+    :return: one row per slot: ``row``, ``col``, ``tosses``, ``in_slot``
+    """
+    from sb3_toss.envs.toss_env import TossEnv
+    from sb3_toss.patterns import classify_slot
+
+    env = TossEnv(**env_kwargs)
+    env.reset(seed=seed)
+    rows, cols = env.world.grid.rows, env.world.grid.cols
+    if env.paper_state:
+        slots = [tuple(env.target_slot)]
+    else:
+        slots = [(r, c) for r in range(rows) for c in range(cols)]
+    records = []
+    for slot in slots:
+        pattern = classify_slot(np.zeros((rows, cols), dtype=bool), *slot).name
+        hits = 0
+        for _ in range(per_slot):
+            obs, _ = env.reset(options={"slot": slot, "cpattern": pattern})
+            action, _ = model.predict(obs, deterministic=True)
+            hits += bool(env.step(action)[4]["in_slot"])
+        records.append({"row": slot[0], "col": slot[1], "tosses": per_slot, "in_slot": hits})
+    env.close()
+    return pd.DataFrame(records)
