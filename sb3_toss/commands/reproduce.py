@@ -46,7 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objects", nargs="+", default=list(TRAINED), help="trained objects (O1 O2 O3)")
     p.add_argument("--seeds", type=int, default=1, help="training seeds (spread shown)")
     p.add_argument("--n-envs", type=int, default=2, help="simulators per training run (2)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--no-progress", action="store_true", help="no progress bars (over and within stages)"
+    )
     p.set_defaults(run=run)
 
 
@@ -69,18 +71,19 @@ class Stage:
 def _stages(args: argparse.Namespace, budget: Budget, out: Path) -> list[Stage]:
     """Every stage of every seed, in order."""
     stages = []
+    quiet = ["--no-progress"] if args.no_progress else []  # each stage's own bar otherwise
     for seed in range(args.seeds):
         root = out / f"seed{seed}"
         models = [f"{o}={root / 'runs' / o / 'model.zip'}" for o in args.objects]
         for obj in args.objects:
             run = root / "runs" / obj
             argv = ["train", "--object", obj, "--seed", str(seed), "--run-dir", str(run)]
-            argv += ["--n-envs", str(args.n_envs), "--no-progress"]
+            argv += ["--n-envs", str(args.n_envs), *quiet]
             if budget.episodes is not None:
                 argv += ["--episodes", str(budget.episodes)]
             stages.append(Stage(f"train {obj} seed {seed}", run / "model.zip", tuple(argv)))
         first = args.objects[0]
-        common = ["--models", *models, "--seed", str(seed), "--no-progress"]
+        common = ["--models", *models, "--seed", str(seed), *quiet]
         tables = ["pt-table", *common, "--object", first, "--trials", str(budget.trials)]
         tables += ["--objects", *args.objects, "U1", "U2", "U3"]
         tables += ["--out", str(root / "table1.csv"), "--out2", str(root / "table2.csv")]
@@ -138,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             continue
         argv = list(stage.argv)
         if argv[0] == "train" and (stage.done.parent / "checkpoint" / "state.json").exists():
-            argv = ["train", "--resume", str(stage.done.parent), "--no-progress"]
+            argv = ["train", "--resume", str(stage.done.parent), *quiet]
         code = main(argv)
         if code != 0:
             raise UsageError(f"stage '{stage.label}' failed (exit {code}); rerun to continue")
