@@ -141,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
             continue
         argv = list(stage.argv)
         if argv[0] == "train" and (stage.done.parent / "checkpoint" / "state.json").exists():
+            quiet = ["--no-progress"] if args.no_progress else []
             argv = ["train", "--resume", str(stage.done.parent), *quiet]
         code = main(argv)
         if code != 0:
