@@ -66,6 +66,13 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         {**CRITIC, "policy_kwargs": {"head": "critic", "anchors": 1024}},
         0.0,
     ),
+    # Learning rate falling linearly from 1e-3 to 1e-4 over the run (SB3 schedules take the
+    # progress remaining, 1 -> 0).
+    "critic-lrdecay": (
+        {**CRITIC, **PER_FACTOR, "learning_rate": lambda p: 1e-4 + 9e-4 * p},
+        0.8,
+    ),
+    "critic-joint-lrdecay": ({**CRITIC, "learning_rate": lambda p: 1e-4 + 9e-4 * p}, 0.0),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,
