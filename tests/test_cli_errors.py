@@ -150,6 +150,19 @@ CASES = [
     ("tune --n-trials 0", "--n-trials 0"),
     ("tune --best --output afile/best.json", "afile"),
     ("tune", "--n-trials"),
+    # export
+    ("export missing.zip", "missing.zip"),
+    ("export bad.zip", "bad.zip"),
+    ("export o2.zip --format onnx --out o2.pt", "o2.pt"),
+    ("export o2.zip --format tflite", "'tflite'"),
+    ("export o2.zip --out afile/o2.pt", "afile"),
+    # reproduce
+    ("reproduce --seeds 0", "--seeds 0"),
+    ("reproduce --objects U1", "U1"),
+    ("reproduce --objects O1 O1", "O1 O1"),
+    ("reproduce --objects O9", "O9"),
+    ("reproduce --out afile", "afile"),
+    ("reproduce --n-envs 0", "--n-envs 0"),
 ]
 
 
