@@ -198,6 +198,12 @@ def _with_range(mean: float, low: float, high: float, n_seeds: int, digits: int 
     return f"{_num(mean, digits)} [{_num(low, digits)}-{_num(high, digits)}]"
 
 
+def _versus_paper(row: Any, n_seeds: int) -> list[str]:
+    """Ours (with its range), the paper's and the difference, in percent."""
+    ours = _with_range(row.mean, row.min, row.max, n_seeds, 0)
+    return [ours, _num(row.paper, 0), _num(row.difference, 0)]
+
+
 def _markdown(columns: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -242,15 +248,7 @@ def build_report(
     sections: list[tuple[str, str, list[tuple[list[str], list[list[str]]]], str | None]] = []
 
     t1 = data["table1"]
-    rows = [
-        [
-            r.pattern,
-            _with_range(r.mean, r.min, r.max, n_seeds, 0),
-            _num(r.paper, 0),
-            _num(r.difference, 0),
-        ]
-        for r in t1.itertuples()
-    ]
+    rows = [[r.pattern, *_versus_paper(r, n_seeds)] for r in t1.itertuples()]
     sections.append(
         (
             "Table I: PT success per C-pattern",
@@ -304,17 +302,7 @@ def build_report(
     )
 
     t2 = data["table2"]
-    rows = [
-        [
-            r.pattern,
-            r.object,
-            r.model,
-            _with_range(r.mean, r.min, r.max, n_seeds, 0),
-            _num(r.paper, 0),
-            _num(r.difference, 0),
-        ]
-        for r in t2.itertuples()
-    ]
+    rows = [[r.pattern, r.object, r.model, *_versus_paper(r, n_seeds)] for r in t2.itertuples()]
     sections.append(
         (
             "Table II: PT success per object",
