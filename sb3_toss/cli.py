@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from sb3_toss.errors import UsageError
+from sb3_toss.errors import UsageError, first_line
 
 COMMANDS = (
     "demo",
@@ -62,8 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         result = args.run(args)
     except UsageError as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"sb3-toss {args.command}: error: {msg}", file=sys.stderr)
+        print(f"sb3-toss {args.command}: error: {first_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"sb3-toss {args.command}: interrupted", file=sys.stderr)

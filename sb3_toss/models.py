@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_toss.errors import UsageError
+from sb3_toss.errors import UsageError, first_line
 
 #: The attribute, saved with a model sb3-toss trains, that names the box it was trained on
 TOSS_OBJECT = "toss_object"
@@ -48,11 +48,12 @@ _POLICY_KWARGS = ("net_arch", "dueling", "head", "candidates", "sweeps", "n_crit
 
 def read_data(path: str | Path) -> dict[str, Any]:
     """The plain JSON fields of an SB3 ``.zip`` (pickled entries left out, never run)."""
-    return {k: v for k, v in _read_raw(Path(path)).items() if not _pickled(v)}
+    return _plain(_read_raw(Path(path)))
 
 
-def _pickled(value: Any) -> bool:
-    return isinstance(value, dict) and ":serialized:" in value
+def _plain(raw: dict[str, Any]) -> dict[str, Any]:
+    """The entries SB3 stored as plain JSON (the pickled ones are dicts with ``:serialized:``)."""
+    return {k: v for k, v in raw.items() if not (isinstance(v, dict) and ":serialized:" in v)}
 
 
 def _read_raw(path: Path) -> dict[str, Any]:
@@ -63,15 +64,10 @@ def _read_raw(path: Path) -> dict[str, Any]:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
-        raise UsageError(f"{path}: not an SB3 model ({_first_line(exc)})") from None
+        raise UsageError(f"{path}: not an SB3 model ({first_line(exc)})") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: not an SB3 model (its data is not an object)")
     return data
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _toss_spaces(raw: dict[str, Any], path: Path) -> tuple[Any, Any]:
@@ -113,9 +109,9 @@ def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu"
         try:
             return BranchingDQN.load(path, device=device)
         except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
-            raise UsageError(f"{path}: not a BranchingDQN model ({_first_line(exc)})") from None
+            raise UsageError(f"{path}: not a BranchingDQN model ({first_line(exc)})") from None
     raw = _read_raw(path)
-    data = {k: v for k, v in raw.items() if not _pickled(v)}
+    data = _plain(raw)
     observation_space, action_space = _toss_spaces(raw, path)
     kwargs = data.get("policy_kwargs") or {}
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(_POLICY_KWARGS):
@@ -136,11 +132,11 @@ def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu"
     try:
         model._setup_model()
     except (TypeError, ValueError) as exc:  # settings our policy does not take
-        raise UsageError(f"{path}: not a BranchingDQN toss model ({_first_line(exc)})") from None
+        raise UsageError(f"{path}: not a BranchingDQN toss model ({first_line(exc)})") from None
     try:
         restore(model, path, data)
     except _UNREADABLE as exc:
-        raise UsageError(f"{path}: not a BranchingDQN toss model ({_first_line(exc)})") from None
+        raise UsageError(f"{path}: not a BranchingDQN toss model ({first_line(exc)})") from None
     return model
 
 
@@ -193,4 +189,4 @@ def load_buffer(buffer: Any, path: str | Path) -> None:
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         if isinstance(exc, UsageError):
             raise
-        raise UsageError(f"{path}: not a saved replay buffer ({_first_line(exc)})") from None
+        raise UsageError(f"{path}: not a saved replay buffer ({first_line(exc)})") from None

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from sb3_toss.errors import UsageError
+from sb3_toss.errors import UsageError, first_line
 from sb3_toss.training import TrainConfig
 
 from .objective import ObjectiveSettings, config_from_params
@@ -76,11 +76,6 @@ def safe_url(url: str) -> str:
         # Malformed: hide whatever stands between a colon and an @, which is where a
         # password would be.
         return re.sub(r"(?<=:)[^:/@]+(?=@)", "***", url)
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def open_storage(
@@ -160,7 +155,7 @@ def open_storage(
                 f"storage '{shown}': unknown database kind '{parsed.drivername}' "
                 "(use sqlite:/// or postgresql://)"
             ) from None
-        raise UsageError(f"cannot open storage '{shown}': {_first_line(exc)}") from None
+        raise UsageError(f"cannot open storage '{shown}': {first_line(exc)}") from None
 
 
 def _postgres_driver() -> str | None:

@@ -23,7 +23,7 @@ from sb3_toss.commands.pt_table import (
     print_table,
     worker_spec,
 )
-from sb3_toss.errors import UsageError
+from sb3_toss.errors import UsageError, first_line
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -63,8 +63,7 @@ def rates_from_table(text: str) -> dict:
     try:
         frame = pd.read_csv(path)
     except Exception as exc:  # whatever pandas' parsers and decompressors raise on bad input
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UsageError(f"--table {text!r} is not a readable CSV: {first}") from None
+        raise UsageError(f"--table {text!r} is not a readable CSV: {first_line(exc)}") from None
     if not {"pattern", "rate"} <= set(frame.columns):
         raise UsageError(f"{text}: a rate table needs columns 'pattern' and 'rate'")
     rates = {}
