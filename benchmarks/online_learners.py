@@ -73,6 +73,19 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         0.8,
     ),
     "critic-joint-lrdecay": ({**CRITIC, "learning_rate": lambda p: 1e-4 + 9e-4 * p}, 0.0),
+    # The ballistic landing of the swing as a further input (residual physics).
+    "critic-physics": (
+        {
+            **CRITIC,
+            **PER_FACTOR,
+            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
+        },
+        0.8,
+    ),
+    "critic-joint-physics": (
+        {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
+        0.0,
+    ),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,

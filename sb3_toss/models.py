@@ -43,7 +43,9 @@ _UNREADABLE = (
     pickle.UnpicklingError, RuntimeError, ValueError, TypeError, KeyError, EOFError, OSError,
     zipfile.BadZipFile,
 )  # fmt: skip
-_POLICY_KWARGS = ("net_arch", "dueling", "head", "candidates", "sweeps", "n_critics", "anchors")
+_POLICY_KWARGS = (
+    "net_arch", "dueling", "head", "candidates", "sweeps", "n_critics", "anchors", "action_features",
+)  # fmt: skip
 
 
 def read_data(path: str | Path) -> dict[str, Any]:

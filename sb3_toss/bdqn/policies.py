@@ -1,5 +1,6 @@
 """Branching Q-networks for MultiDiscrete action spaces (Tavakoli et al., 2018)."""
 
+import importlib
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,31 @@ from sb3_toss.errors import UsageError
 #: one Q(s, a) that takes the whole action as input
 HEADS = ("branching", "sequential", "critic")
 PREFIX_CODES = ("onehot", "value")
+#: Action features a critic can take besides the bins, by name: ``"module:Class"`` of an
+#: ``nn.Module`` without parameters that maps 0-based bins ``(..., n_branches)`` to
+#: ``(..., n_features)`` floats (entry points, as Gymnasium's registry, so that this module
+#: imports no env)
+ACTION_FEATURES: dict[str, str] = {"toss-ballistic": "sb3_toss.envs.ballistic:TossFeatures"}
+
+
+def register_action_features(name: str, entry_point: str) -> None:
+    """
+    Make ``policy_kwargs={"head": "critic", "action_features": name}`` available.
+
+    :param name: the name models record
+    :param entry_point: ``"module:Class"`` of the features module (built without arguments)
+    """
+    ACTION_FEATURES[str(name)] = str(entry_point)
+
+
+def make_action_features(name: str) -> nn.Module:
+    """The features module registered as ``name``."""
+    if name not in ACTION_FEATURES:
+        raise UsageError(
+            f"action_features={name!r}: expected one of {', '.join(map(repr, ACTION_FEATURES))}"
+        )
+    module, _, attr = ACTION_FEATURES[name].partition(":")
+    return getattr(importlib.import_module(module), attr)()
 
 
 def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN") -> None:
@@ -106,6 +132,10 @@ class BranchingQNetwork(BasePolicy):
     :param anchors: Further search starts taken from actions tried (``anchor_actions``,
         saved with the weights; :class:`~sb3_toss.bdqn.BranchingDQN` refreshes them from its
         replay buffer at every target update), where the critic's values rest on data
+    :param action_features: the critic also takes these features of the action as input (a
+        name of :data:`ACTION_FEATURES`, for instance ``"toss-ballistic"``: where
+        ``Toss-v0``'s swing would land the box in flight without bounce), so that it learns
+        what the features leave out rather than the whole of it
     """
 
     action_space: spaces.MultiDiscrete
@@ -127,8 +157,11 @@ class BranchingQNetwork(BasePolicy):
         sweeps: int = 2,
         n_critics: int = 1,
         anchors: int = 0,
+        action_features: str | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if action_features is not None and head != "critic":
+            raise UsageError(f"action_features={action_features!r} needs head='critic'")
         if int(anchors) < 0 or (int(anchors) and head != "critic"):
             raise UsageError(f"anchors={anchors}: 0, or a positive number with head='critic'")
         if int(n_critics) < 1:
@@ -166,6 +199,9 @@ class BranchingQNetwork(BasePolicy):
         self.sweeps = int(sweeps)
         self.n_critics = int(n_critics)
         self.anchors = int(anchors)
+        self.action_features = action_features
+        features = make_action_features(action_features) if action_features else None
+        self.features_module = features
 
         nvec = np.asarray(self.action_space.nvec, dtype=np.int64)
         self.n_branches = len(nvec)
@@ -177,6 +213,8 @@ class BranchingQNetwork(BasePolicy):
 
         # The critic's torso sees the action too: one input per factor.
         torso_in = self.features_dim + (len(nvec) if head == "critic" else 0)
+        if features is not None:
+            torso_in += int(features(th.zeros(1, len(nvec), dtype=th.long)).shape[-1])
         self.torso = nn.Sequential(*create_mlp(torso_in, -1, net_arch, activation_fn))
         last_dim = net_arch[-1] if len(net_arch) > 0 else torso_in
         self.latent_dim = last_dim
@@ -306,6 +344,8 @@ class BranchingQNetwork(BasePolicy):
         """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
         the minimum over the critics (``each``: every critic's, (batch, k, n_critics))."""
         code = 2.0 * indices.to(features.dtype) / (self.nvec - 1).clamp(min=1) - 1.0
+        if self.features_module is not None:
+            code = th.cat([code, self.features_module(indices).to(features.dtype)], dim=-1)
         rows = features.unsqueeze(1).expand(-1, indices.shape[1], -1)
         x = th.cat([rows, code], dim=2)
         q = self.heads(self.torso(x))
@@ -417,6 +457,7 @@ class BranchingQNetwork(BasePolicy):
                 sweeps=self.sweeps,
                 n_critics=self.n_critics,
                 anchors=self.anchors,
+                action_features=self.action_features,
             )
         )
         return data
@@ -453,6 +494,8 @@ class BranchingDQNPolicy(DQNPolicy):
     :param n_critics: Critics whose minimum the search maximises, see :class:`BranchingQNetwork`
     :param anchors: Search starts refreshed from the replay buffer, see
         :class:`BranchingQNetwork`
+    :param action_features: Features of the action the critic also takes, see
+        :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -478,6 +521,7 @@ class BranchingDQNPolicy(DQNPolicy):
         sweeps: int = 2,
         n_critics: int = 1,
         anchors: int = 0,
+        action_features: str | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
@@ -490,6 +534,7 @@ class BranchingDQNPolicy(DQNPolicy):
             "sweeps": sweeps,
             "n_critics": n_critics,
             "anchors": anchors,
+            "action_features": action_features,
         }
         super().__init__(
             observation_space,

@@ -1,0 +1,139 @@
+"""Where a toss would land without air, bounce or slide: a physics prior for the critic.
+
+An action fixes the swing completely (:data:`~sb3_toss.envs.toss_env.ACTION_RANGES_DEG`
+and the time law of :class:`~sb3_toss.envs.kinematics.SwingProfile`), so the grasp point's
+position and velocity as the gripper opens follow from the forward kinematics alone, and
+from them the ballistic flight to the shelf's height. All of it lies in the swing plane,
+whatever slot joint 1 aims at, so it is a function of the action alone.
+
+The features (:func:`toss_features`, or :class:`TossFeatures` on bins inside a network) are
+what a critic can build its value on, learning only what the ballistic flight leaves out: the
+grasp's offset, the bounce and the slide (TossingBot's residual physics, Zeng et al. 2019).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from .kinematics import GRASP_DEPTH, MAX_JOINT_ACCELERATION, MAX_JOINT_SPEED, swing_frames
+from .robot import Robot
+from .scene import ARM_BASE_XY, PEDESTAL_HEIGHT, SHELF_HEIGHT
+
+GRAVITY = 9.81
+#: Height above the shelf at which the grasp point's flight is cut (a box held near its
+#: middle lands with its grasp point about this high)
+LANDING_HEIGHT = SHELF_HEIGHT + 0.05
+#: Feature names, in column order
+FEATURES = (
+    "land_s",  # ballistic landing distance along the swing plane (m)
+    "flight_time",  # release to the landing height (s)
+    "release_s",  # release point along the plane (m)
+    "release_z",  # release height above the landing height (m)
+    "speed_s",  # release velocity along the plane (m/s)
+    "speed_z",  # release velocity upwards (m/s)
+    "spin",  # the tool's angular speed about the swing axis at release (rad/s)
+    "tilt",  # the tool's angle from pointing down at release (rad)
+)
+# Centre and half-range of every feature over the action grid (rounded), so that the
+# network sees values of about [-1, 1]: fixed numbers, not fitted to data.
+_CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0])
+_SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0])
+
+
+def _bins_to_radians(bins: np.ndarray) -> np.ndarray:
+    from .toss_env import ACTION_NVEC, ACTION_RANGES_DEG
+
+    lo = np.array([r[0] for r in ACTION_RANGES_DEG])
+    hi = np.array([r[1] for r in ACTION_RANGES_DEG])
+    n = np.array(ACTION_NVEC)
+    return np.radians(lo + (hi - lo) * bins / (n - 1))
+
+
+@functools.lru_cache(maxsize=1)
+def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every combination of release bins (joints 2-4, row-major): the grasp point's
+    (s, z) in the swing plane, its Jacobian d(s, z)/d(q2, q3, q4), and the tool's tilt."""
+    from .toss_env import ACTION_NVEC
+
+    grids = np.meshgrid(*(np.arange(n) for n in ACTION_NVEC[3:]), indexing="ij")
+    release_bins = np.stack([g.reshape(-1) for g in grids], axis=1)
+    q234 = _bins_to_radians(np.concatenate([np.zeros_like(release_bins), release_bins], 1))[:, 3:]
+    q1 = 0.0
+    direction = Robot(None, (*ARM_BASE_XY, PEDESTAL_HEIGHT), math.pi).toss_direction(q1)
+    q5, q6 = Robot.wrist(q1)
+    n = len(q234)
+    q = np.column_stack([np.full(n, q1), q234, np.full(n, q5), np.full(n, q6)])
+    base = (*ARM_BASE_XY, PEDESTAL_HEIGHT)
+    pos, rot, _, _, _ = swing_frames(q, np.zeros_like(q), base, math.pi)
+    tool_z = rot[:, :, 2]
+    grasp = pos + GRASP_DEPTH * tool_z
+    s = (grasp[:, :2] - np.asarray(ARM_BASE_XY)) @ direction
+    jac = np.zeros((n, 2, 3))
+    for j in range(3):
+        qd = np.zeros_like(q)
+        qd[:, 1 + j] = 1.0
+        _, _, lin, ang, _ = swing_frames(q, qd, base, math.pi)
+        vel = lin + np.cross(ang, GRASP_DEPTH * tool_z)
+        jac[:, 0, j] = vel[:, :2] @ direction
+        jac[:, 1, j] = vel[:, 2]
+    tilt = np.arccos(np.clip(-tool_z[:, 2], -1.0, 1.0))
+    return np.column_stack([s, grasp[:, 2]]), jac, tilt
+
+
+def toss_features(bins: np.ndarray) -> np.ndarray:
+    """The ballistic features (:data:`FEATURES`, unscaled) of actions, shape (N, 6) -> (N, 8)."""
+    return TossFeatures(scaled=False)(th.as_tensor(np.asarray(bins))).numpy()
+
+
+class TossFeatures(nn.Module):
+    """:data:`FEATURES` of ``Toss-v0`` actions (0-based bins, any leading shape, last axis
+    the six factors), scaled to about [-1, 1] unless ``scaled=False``. No parameters: the
+    tables are buffers rebuilt from the kinematics, not saved."""
+
+    def __init__(self, scaled: bool = True) -> None:
+        super().__init__()
+        from .toss_env import ACTION_NVEC, ACTION_RANGES_DEG
+
+        position, jac, tilt = release_table()
+        self.register_buffer("position", th.as_tensor(position, dtype=th.float32), False)
+        self.register_buffer("jac", th.as_tensor(jac, dtype=th.float32), False)
+        self.register_buffer("tilt", th.as_tensor(tilt, dtype=th.float32), False)
+        lo = np.radians([r[0] for r in ACTION_RANGES_DEG])
+        step = np.radians([(r[1] - r[0]) for r in ACTION_RANGES_DEG]) / (np.array(ACTION_NVEC) - 1)
+        self.register_buffer("lo", th.as_tensor(lo, dtype=th.float32), False)
+        self.register_buffer("step", th.as_tensor(step, dtype=th.float32), False)
+        strides = np.array([ACTION_NVEC[4] * ACTION_NVEC[5], ACTION_NVEC[5], 1])
+        self.register_buffer("strides", th.as_tensor(strides, dtype=th.int64), False)
+        self.register_buffer("centre", th.as_tensor(_CENTRE, dtype=th.float32), False)
+        self.register_buffer("scale", th.as_tensor(_SCALE, dtype=th.float32), False)
+        self.scaled = scaled
+
+    def forward(self, bins: th.Tensor) -> th.Tensor:
+        bins = bins.long()
+        angles = self.lo + self.step * bins.to(self.lo.dtype)
+        delta = angles[..., 3:] - angles[..., :3]
+        # The time law: every joint moves in proportion to its share of the largest span,
+        # and the path passes the release angles at the lower of the speed and the
+        # acceleration limits (SwingProfile.path_speed).
+        span = delta.abs().max(dim=-1, keepdim=True).values.clamp(min=1e-6)
+        path_speed = th.minimum(
+            MAX_JOINT_SPEED / span, th.sqrt(2.0 * MAX_JOINT_ACCELERATION / span)
+        )
+        qd = delta * path_speed
+        row = (bins[..., 3:] * self.strides).sum(dim=-1)
+        position = self.position[row]
+        velocity = (self.jac[row] @ qd.unsqueeze(-1)).squeeze(-1)
+        s, z = position[..., 0], position[..., 1] - LANDING_HEIGHT
+        vs, vz = velocity[..., 0], velocity[..., 1]
+        # z + vz t - g t^2 / 2 = 0, the later root; a release below the landing height
+        # lands at once.
+        t = (vz + th.sqrt((vz * vz + 2.0 * GRAVITY * z).clamp(min=0.0))) / GRAVITY
+        t = t.clamp(min=0.0)
+        columns = [s + vs * t, t, s, z, vs, vz, qd.sum(dim=-1), self.tilt[row]]
+        out = th.stack(columns, dim=-1).to(th.float32)
+        return (out - self.centre) / self.scale if self.scaled else out

@@ -1,0 +1,120 @@
+"""The ballistic action features against an independent computation, and the critic that
+takes them."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import sb3_toss  # noqa: F401
+from sb3_toss import BranchingDQN
+from sb3_toss.bdqn.policies import register_action_features
+from sb3_toss.envs.ballistic import FEATURES, GRAVITY, LANDING_HEIGHT, TossFeatures, toss_features
+from sb3_toss.envs.kinematics import GRASP_DEPTH, forward_kinematics
+from sb3_toss.envs.robot import Robot, swing
+from sb3_toss.envs.scene import PEDESTAL_HEIGHT
+from sb3_toss.envs.toss_env import ACTION_NVEC, action_to_angles
+from sb3_toss.models import load_toss_model
+
+
+def grasp_point(q: np.ndarray) -> np.ndarray:
+    """World grasp point at joint angles ``q``: the flange frame (standard DH), the base on
+    the pedestal turned by pi, the grasp GRASP_DEPTH along the tool axis."""
+    flange = forward_kinematics(q, tool_offset=GRASP_DEPTH)[:3, 3]
+    # Base yaw pi: (x, y) -> (-x, -y).
+    return np.array([-flange[0], -flange[1], flange[2] + PEDESTAL_HEIGHT])
+
+
+def by_hand(action: np.ndarray) -> dict[str, float]:
+    """The features from the time law sampled around the release and finite differences."""
+    start, release = action_to_angles(action)
+    robot = Robot(None, (0.0, 0.0, PEDESTAL_HEIGHT), math.pi)
+    q1 = 0.3  # any aim: the features live in the swing plane
+    profile = swing(robot.configuration(q1, start), robot.configuration(q1, release))
+    t, h = profile.release_time, 1e-6
+    q_rel, _ = profile.sample(t)
+    before, after = grasp_point(profile.sample(t - h)[0]), grasp_point(profile.sample(t)[0])
+    velocity = (after - before) / h
+    direction = robot.toss_direction(q1)
+    p = grasp_point(q_rel)
+    s, z = float(p[:2] @ direction), float(p[2] - LANDING_HEIGHT)
+    vs, vz = float(velocity[:2] @ direction), float(velocity[2])
+    flight = (vz + math.sqrt(vz * vz + 2 * GRAVITY * z)) / GRAVITY
+    return {"land_s": s + vs * flight, "flight_time": flight, "release_s": s, "release_z": z}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_features_match_forward_kinematics_and_the_time_law(seed):
+    rng = np.random.default_rng(seed)
+    actions = np.stack([rng.integers(n, size=20) for n in ACTION_NVEC], axis=1)
+    features = toss_features(actions)
+    for action, row in zip(actions, features, strict=True):
+        expected = by_hand(action)
+        for name, value in expected.items():
+            assert row[FEATURES.index(name)] == pytest.approx(value, abs=2e-4), name
+
+
+def test_flight_time_solves_the_ballistic_equation():
+    rng = np.random.default_rng(3)
+    actions = np.stack([rng.integers(n, size=200) for n in ACTION_NVEC], axis=1)
+    f = {name: col for name, col in zip(FEATURES, toss_features(actions).T, strict=True)}
+    t, z, vz = f["flight_time"], f["release_z"], f["speed_z"]
+    np.testing.assert_allclose(z + vz * t - 0.5 * GRAVITY * t * t, 0.0, atol=1e-4)
+    np.testing.assert_allclose(f["land_s"], f["release_s"] + f["speed_s"] * t, atol=1e-5)
+    # Every release is above the landing height (the action ranges keep the tool high).
+    assert (z > 0).all() and (t > 0).all()
+
+
+def test_features_module_is_batched_and_scaled():
+    module = TossFeatures()
+    bins = th.as_tensor(np.stack([np.arange(6) % np.array(ACTION_NVEC)] * 6).reshape(2, 3, 6))
+    out = module(bins)
+    assert out.shape == (2, 3, len(FEATURES))
+    raw = TossFeatures(scaled=False)(bins)
+    np.testing.assert_allclose(
+        out.numpy(), ((raw - module.centre) / module.scale).numpy(), rtol=1e-6
+    )
+    # Over the whole action grid the scaled features stay within a few units.
+    rng = np.random.default_rng(0)
+    many = th.as_tensor(np.stack([rng.integers(n, size=5000) for n in ACTION_NVEC], axis=1))
+    assert module(many).abs().max() < 3.0
+
+
+def physics_model(**kwargs):
+    env = gym.make("sb3_toss/Toss-v0", cpattern="C1F1M0")
+    policy_kwargs = {"head": "critic", "action_features": "toss-ballistic", "candidates": 256}
+    return BranchingDQN(
+        "MlpPolicy", env, gamma=0.0, seed=0, device="cpu", policy_kwargs=policy_kwargs, **kwargs
+    )
+
+
+def test_physics_critic_saves_and_loads_with_the_safe_loader(tmp_path):
+    model = physics_model(learning_starts=10)
+    model.learn(40)
+    obs = np.random.default_rng(0).uniform(-1, 1, (7, 6)).astype(np.float32)
+    model.save(tmp_path / "m.zip")
+    loaded = load_toss_model(tmp_path / "m.zip")
+    assert loaded.q_net.action_features == "toss-ballistic"
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+
+
+def test_action_features_are_checked():
+    env = gym.make("sb3_toss/Toss-v0")
+    with pytest.raises(ValueError, match="action_features='nope'"):
+        BranchingDQN("MlpPolicy", env, policy_kwargs={"head": "critic", "action_features": "nope"})
+    with pytest.raises(ValueError, match="needs head='critic'"):
+        BranchingDQN("MlpPolicy", env, policy_kwargs={"action_features": "toss-ballistic"})
+
+
+def test_registered_features_reach_the_critic():
+    register_action_features("test-ballistic", "sb3_toss.envs.ballistic:TossFeatures")
+    env = gym.make("sb3_toss/Toss-v0")
+    policy_kwargs = {"head": "critic", "action_features": "test-ballistic", "candidates": 8}
+    net = BranchingDQN("MlpPolicy", env, policy_kwargs=policy_kwargs, device="cpu").q_net
+    assert isinstance(net.features_module, TossFeatures)
+    # The observation (6), the bins (6) and the eight features.
+    assert net.torso[0].in_features == 6 + 6 + len(FEATURES)
