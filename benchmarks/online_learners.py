@@ -86,6 +86,24 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
         0.0,
     ),
+    # Local exploration: a rounded Gaussian step of one bin on the greedy factors.
+    "critic-physics-local": (
+        {
+            **CRITIC,
+            **PER_FACTOR,
+            "local_noise": 1.0,
+            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
+        },
+        0.8,
+    ),
+    "critic-joint-physics-local": (
+        {
+            **CRITIC,
+            "local_noise": 1.0,
+            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
+        },
+        0.0,
+    ),
     "critic-deep": (
         {**CRITIC, **PER_FACTOR, "policy_kwargs": {"head": "critic", "net_arch": [256] * 3}},
         0.8,

@@ -25,6 +25,9 @@ from .robot import Robot
 from .scene import ARM_BASE_XY, PEDESTAL_HEIGHT, SHELF_HEIGHT
 
 GRAVITY = 9.81
+#: d(tilt)/d(q2 + q3 + q4): the joints' angles add up to the tool's pitch in the plane
+#: (checked against the kinematics in the tests)
+SPIN_SIGN = -1.0
 #: Height above the shelf at which the grasp point's flight is cut (a box held near its
 #: middle lands with its grasp point about this high)
 LANDING_HEIGHT = SHELF_HEIGHT + 0.05
@@ -37,12 +40,14 @@ FEATURES = (
     "speed_s",  # release velocity along the plane (m/s)
     "speed_z",  # release velocity upwards (m/s)
     "spin",  # the tool's angular speed about the swing axis at release (rad/s)
-    "tilt",  # the tool's angle from pointing down at release (rad)
+    "tilt",  # the tool's angle from pointing down at release, in the swing plane (rad)
+    "land_tilt",  # that angle at the landing, turned on at the release spin (rad)
+    "impact_speed_z",  # vertical speed at the landing height (m/s, negative downwards)
 )
 # Centre and half-range of every feature over the action grid (rounded), so that the
 # network sees values of about [-1, 1]: fixed numbers, not fitted to data.
-_CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0])
-_SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0])
+_CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0, 0.0, -3.0])
+_SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0, 1.5, 1.0])
 
 
 def _bins_to_radians(bins: np.ndarray) -> np.ndarray:
@@ -57,7 +62,8 @@ def _bins_to_radians(bins: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=1)
 def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For every combination of release bins (joints 2-4, row-major): the grasp point's
-    (s, z) in the swing plane, its Jacobian d(s, z)/d(q2, q3, q4), and the tool's tilt."""
+    (s, z) in the swing plane, its Jacobian d(s, z)/d(q2, q3, q4), and the tool's signed tilt
+    in the swing plane (towards the toss positive; it turns with q2 + q3 + q4 one to one)."""
     from .toss_env import ACTION_NVEC
 
     grids = np.meshgrid(*(np.arange(n) for n in ACTION_NVEC[3:]), indexing="ij")
@@ -81,12 +87,12 @@ def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         vel = lin + np.cross(ang, GRASP_DEPTH * tool_z)
         jac[:, 0, j] = vel[:, :2] @ direction
         jac[:, 1, j] = vel[:, 2]
-    tilt = np.arccos(np.clip(-tool_z[:, 2], -1.0, 1.0))
+    tilt = np.arctan2(tool_z[:, :2] @ direction, -tool_z[:, 2])
     return np.column_stack([s, grasp[:, 2]]), jac, tilt
 
 
 def toss_features(bins: np.ndarray) -> np.ndarray:
-    """The ballistic features (:data:`FEATURES`, unscaled) of actions, shape (N, 6) -> (N, 8)."""
+    """The ballistic features (:data:`FEATURES`, unscaled) of actions, shape (N, 6) -> (N, 10)."""
     return TossFeatures(scaled=False)(th.as_tensor(np.asarray(bins))).numpy()
 
 
@@ -134,6 +140,8 @@ class TossFeatures(nn.Module):
         # lands at once.
         t = (vz + th.sqrt((vz * vz + 2.0 * GRAVITY * z).clamp(min=0.0))) / GRAVITY
         t = t.clamp(min=0.0)
-        columns = [s + vs * t, t, s, z, vs, vz, qd.sum(dim=-1), self.tilt[row]]
+        spin = qd.sum(dim=-1)
+        tilt = self.tilt[row]
+        columns = [s + vs * t, t, s, z, vs, vz, spin, tilt, tilt + SPIN_SIGN * spin * t, vz - GRAVITY * t]
         out = th.stack(columns, dim=-1).to(th.float32)
         return (out - self.centre) / self.scale if self.scaled else out

@@ -45,6 +45,7 @@ PAPER_LEARNER: dict[str, Any] = {
     "relabel_ratio": 0.0,
     "branch_exploration": "joint",
     "exploration_fraction": 1.0,
+    "action_features": None,
 }
 
 
@@ -56,7 +57,7 @@ DEFAULT_RELABEL_RATIO = 0.8
 ALGO_FIELDS = (
     "learning_rate", "gamma", "batch_size", "buffer_size", "learning_starts",
     "target_update_interval", "exploration_initial_eps", "exploration_final_eps",
-    "exploration_fraction", "td_target", "branch_exploration",
+    "exploration_fraction", "td_target", "branch_exploration", "local_noise",
 )  # fmt: skip
 
 # Settings by the JSON type they take (checked strictly: a bool is not a number, 1e3 is not
@@ -67,7 +68,7 @@ _INTS = (
 )  # fmt: skip
 _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
-    "exploration_fraction",
+    "exploration_fraction", "local_noise",
 )  # fmt: skip
 _STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
 _BOOLS = ("paper_state", "dueling")
@@ -101,6 +102,8 @@ def _check_types(config: TrainConfig) -> None:
     for name in _STRS:
         if not isinstance(getattr(config, name), str):
             raise bad(name, "a string")
+    if config.action_features is not None and not isinstance(config.action_features, str):
+        raise bad("action_features", "a name of action features or null")
     if config.cpattern is not None and not isinstance(config.cpattern, str):
         raise bad("cpattern", "a C-pattern label or null")
     for name in _BOOLS:
@@ -128,8 +131,9 @@ def _physical_memory() -> int | None:
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (defaults: the paper's protocol, with the
-    learner that measures best: the action-in critic, gamma 0, hindsight relabelling and
-    per-factor exploration over the first half of each stage; see ``PAPER_LEARNER``).
+    learner that measures best: the action-in critic with the swing's ballistic landing as a
+    further input, gamma 0, hindsight relabelling and per-factor exploration over the first
+    half of each stage; see ``PAPER_LEARNER``).
 
     :param object_name: trained object (``O1``-``O3``, or any catalogue name)
     :param size_mm: custom box (width, depth, height) in mm instead of ``object_name``
@@ -166,6 +170,11 @@ class TrainConfig:
     :param td_target: ``"mean"`` (BDQ) or ``"independent"``
     :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"`` (default:
         every factor random with probability epsilon on its own)
+    :param local_noise: exploration near the greedy action: the standard deviation in bins of
+        a rounded Gaussian step on every factor epsilon leaves greedy (0: none)
+    :param action_features: features of the action the critic takes besides its bins
+        (``"toss-ballistic"``: the swing's ballistic landing, see
+        :mod:`~sb3_toss.envs.ballistic`); ``None``: the bins alone; critic head only
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -196,6 +205,8 @@ class TrainConfig:
     relabel_ratio: float | None = None
     td_target: str = "mean"
     branch_exploration: str = "independent"
+    local_noise: float = 0.0
+    action_features: str | None = "toss-ballistic"
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -224,6 +235,16 @@ class TrainConfig:
             raise UsageError(f"head={self.head!r}: expected one of {', '.join(map(repr, HEADS))}")
         if self.head != "branching" and self.dueling:
             raise UsageError("dueling=True needs head='branching'")
+        if self.action_features is not None:
+            from sb3_toss.bdqn.policies import ACTION_FEATURES
+
+            if self.action_features not in ACTION_FEATURES:
+                raise UsageError(
+                    f"action_features={self.action_features!r}: expected one of "
+                    f"{', '.join(map(repr, ACTION_FEATURES))} or null"
+                )
+        if self.local_noise < 0.0:
+            raise UsageError(f"local_noise={self.local_noise} must be at least 0")
         ratio = self.relabel_ratio
         if ratio is not None and (
             isinstance(ratio, bool)
@@ -409,6 +430,12 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
             "net_arch": list(config.net_arch),
             "dueling": config.dueling,
             "head": config.head,
+            # The critic alone takes action features; the other heads read the bins only.
+            **(
+                {"action_features": config.action_features}
+                if config.head == "critic" and config.action_features
+                else {}
+            ),
         },
         tensorboard_log=tensorboard_log,
         seed=config.seed,

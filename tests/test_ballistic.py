@@ -76,10 +76,12 @@ def test_features_module_is_batched_and_scaled():
     np.testing.assert_allclose(
         out.numpy(), ((raw - module.centre) / module.scale).numpy(), rtol=1e-6
     )
-    # Over the whole action grid the scaled features stay within a few units.
+    # Over the action grid the scaled features stay within a few units (most within 1).
     rng = np.random.default_rng(0)
     many = th.as_tensor(np.stack([rng.integers(n, size=5000) for n in ACTION_NVEC], axis=1))
-    assert module(many).abs().max() < 3.0
+    scaled = module(many)
+    assert scaled.abs().max() < 4.0
+    assert (scaled.abs() < 1.0).float().mean() > 0.8
 
 
 def physics_model(**kwargs):

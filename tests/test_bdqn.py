@@ -211,6 +211,31 @@ def test_exploration_modes():
     assert n == actions.shape[1]
 
 
+def test_local_noise_steps_around_the_greedy_action():
+    """A rounded N(0, sigma) step on every factor, clipped to the bins; none when acting
+    deterministically."""
+    nvec = (12, 13, 14)
+    obs = np.repeat(fixed_obs(1, nvec), 20000, axis=0)
+    model = small_model(IdentityMultiDiscreteEnv(nvec), local_noise=1.0)
+    model.exploration_rate = 0.0
+    greedy, _ = model.predict(obs[:1], deterministic=True)
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], np.repeat(greedy, len(obs), 0)
+    )
+    actions, _ = model.predict(obs, deterministic=False)
+    assert (actions >= 0).all() and (actions < np.asarray(nvec)).all()
+    # Away from the edges a factor keeps its bin when |N(0, 1)| < 0.5: probability 0.383,
+    # and moves by one when 0.5 <= |x| < 1.5: 0.483.
+    interior = [d for d, n in enumerate(nvec) if 1 < greedy[0, d] < n - 2]
+    assert interior, greedy  # the check below needs a factor away from the edges
+    for d in interior:
+        step = np.abs(actions[:, d] - greedy[0, d])
+        assert (step == 0).mean() == pytest.approx(0.383, abs=0.02)
+        assert (step == 1).mean() == pytest.approx(0.483, abs=0.02)
+    with pytest.raises(ValueError, match="local_noise=-1"):
+        small_model(local_noise=-1.0)
+
+
 class RecordCallback(BaseCallback):
     """Records epsilon and actions at every step and the loss of every training round."""
 

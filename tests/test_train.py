@@ -38,6 +38,9 @@ def test_config_round_trip(tmp_path):
         ({"head": "sequential", "dueling": True}, "dueling=True needs head='branching'"),
         ({"head": "critic", "dueling": True}, "dueling=True needs head='branching'"),
         ({"relabel_ratio": 1.5}, "relabel_ratio=1.5"),
+        ({"action_features": "gravity"}, "action_features='gravity'"),
+        ({"action_features": 3}, "action_features=3 must be a name"),
+        ({"local_noise": -1.0}, "local_noise=-1.0 must be at least 0"),
         ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
         ({"cpattern": 3}, "cpattern=3 must be a C-pattern label"),
         ({"learning_rate": "fast"}, "learning_rate='fast' must be a finite number"),
@@ -89,6 +92,9 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     assert {f"a{k}" for k in range(6)} <= set(log.columns)
     assert TrainConfig.load(tmp_path / "config.json") == TINY
     loaded = BranchingDQN.load(tmp_path / "model.zip")
+    # The default learner: the critic with the swing's ballistic landing as an input.
+    assert loaded.q_net.head == "critic"
+    assert loaded.q_net.action_features == "toss-ballistic"
     obs = np.zeros((3, 6), dtype=np.float32)
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
@@ -100,6 +106,7 @@ def test_train_sequential_heads_on_the_full_arm(tmp_path):
     train(config, tmp_path, progress_bar=False)
     loaded = BranchingDQN.load(tmp_path / "model.zip")
     assert loaded.q_net.head == "sequential"
+    assert loaded.q_net.action_features is None  # the critic's alone
     assert TrainConfig.load(tmp_path / "config.json").arm == "full"
 
 

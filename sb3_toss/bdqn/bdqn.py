@@ -87,6 +87,9 @@ class BranchingDQN(DQN):
     :param branch_exploration: ``"joint"``: with probability epsilon the whole action is
         random (eq. 1 of Kiyokawa et al.); ``"independent"``: every branch is replaced by a
         random sub-action with probability epsilon on its own.
+    :param local_noise: Standard deviation, in bins, of a rounded Gaussian step added to every
+        factor the exploration leaves greedy (0: none). Gathers data near the greedy action,
+        where a precise policy needs its values right, while epsilon covers the rest.
     :param target_candidates: With ``policy_kwargs={"head": "critic"}``: how many sampled
         starts the greedy search of the TD target's next action tries (fewer than the
         policy's, as it runs on every minibatch)
@@ -133,6 +136,7 @@ class BranchingDQN(DQN):
         max_grad_norm: float = 10,
         td_target: str = "mean",
         branch_exploration: str = "joint",
+        local_noise: float = 0.0,
         target_candidates: int = 32,
         target_sweeps: int = 1,
         stats_window_size: int = 100,
@@ -195,6 +199,9 @@ class BranchingDQN(DQN):
         self.exploration_rate = 0.0
         self.td_target = td_target
         self.branch_exploration = branch_exploration
+        if not float(local_noise) >= 0.0:
+            raise UsageError(f"local_noise={local_noise} must be at least 0")
+        self.local_noise = float(local_noise)
         if int(target_candidates) < 1 or int(target_sweeps) < 0:
             raise UsageError(
                 f"target_candidates={target_candidates}, target_sweeps={target_sweeps}: "
@@ -346,23 +353,28 @@ class BranchingDQN(DQN):
         """
         action, state = self.policy.predict(observation, state, episode_start, deterministic)
         action = action.astype(np.int64, copy=False)
-        if deterministic or self.exploration_rate <= 0.0:
+        if deterministic or (self.exploration_rate <= 0.0 and self.local_noise <= 0.0):
             return action, state
 
         n_factors = len(self.action_space.nvec)
         greedy = action.reshape(-1, n_factors)
         n_batch = greedy.shape[0]
+        rng = self.action_space.np_random
+        nvec = self.action_space.nvec
+        if self.local_noise > 0.0:
+            step = np.rint(rng.normal(0.0, self.local_noise, greedy.shape)).astype(np.int64)
+            low = self.action_space.start
+            greedy = np.clip(greedy + step, low, low + nvec - 1)
+            action = greedy.reshape(action.shape)
         # Unlike SB3's DQN, which draws once per call, every env decides on its own, so the
         # exploration rate per env does not depend on the number of envs. The action space's
         # generator is the one SB3 seeds in set_random_seed(), so runs stay reproducible.
-        rng = self.action_space.np_random
         if self.branch_exploration == "joint":
             explore = rng.random((n_batch, 1)) < self.exploration_rate
         else:
             explore = rng.random((n_batch, n_factors)) < self.exploration_rate
         if not explore.any():
             return action, state
-        nvec = self.action_space.nvec
         random_action = self.action_space.start + rng.integers(nvec, size=(n_batch, n_factors))
         mixed = np.where(explore, random_action, greedy).astype(np.int64, copy=False)
         return mixed.reshape(action.shape), state
