@@ -142,6 +142,17 @@ class TossFeatures(nn.Module):
         t = t.clamp(min=0.0)
         spin = qd.sum(dim=-1)
         tilt = self.tilt[row]
-        columns = [s + vs * t, t, s, z, vs, vz, spin, tilt, tilt + SPIN_SIGN * spin * t, vz - GRAVITY * t]
+        columns = [
+            s + vs * t,
+            t,
+            s,
+            z,
+            vs,
+            vz,
+            spin,
+            tilt,
+            tilt + SPIN_SIGN * spin * t,
+            vz - GRAVITY * t,
+        ]
         out = th.stack(columns, dim=-1).to(th.float32)
         return (out - self.centre) / self.scale if self.scaled else out
