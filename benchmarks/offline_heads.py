@@ -32,6 +32,7 @@ from sb3_toss.patterns import parse_cpattern
 
 LEARNERS = {
     "critic": {"head": "critic"},
+    "critic-ballistic": {"head": "critic", "action_features": "toss-ballistic"},
     "branching": {"head": "branching"},
     "sequential": {"head": "sequential"},
     "sequential-256": {"head": "sequential", "head_arch": [256, 256]},

@@ -15,6 +15,7 @@ HEADS = {
     "dueling": {"head": "branching", "dueling": True},
     "sequential": {"head": "sequential"},
     "critic": {"head": "critic"},
+    "critic-ballistic": {"head": "critic", "action_features": "toss-ballistic"},
 }
 
 
