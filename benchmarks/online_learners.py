@@ -87,6 +87,19 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         0.0,
     ),
     # Local exploration: a rounded Gaussian step of one bin on the greedy factors.
+    "critic-physics-search": (
+        {
+            **CRITIC,
+            **PER_FACTOR,
+            "policy_kwargs": {
+                "head": "critic",
+                "action_features": "toss-ballistic",
+                "candidates": 16384,
+                "sweeps": 3,
+            },
+        },
+        0.8,
+    ),
     "critic-physics-local": (
         {
             **CRITIC,
@@ -184,6 +197,9 @@ def main() -> None:
     parser.add_argument(
         "--score-at", type=int, nargs="*", default=[], help="also score at these timesteps"
     )
+    parser.add_argument(
+        "--save-dir", default=None, help="keep every trained model as <dir>/<variant>-s<seed>.zip"
+    )
     args = parser.parse_args()
     if min(args.steps, args.eval, args.per_slot) < 1:
         parser.error("--steps, --eval and --per-slot must be at least 1")
@@ -194,6 +210,8 @@ def main() -> None:
             curve = ScoreAt([t for t in args.score_at if t < args.steps], args, seed)
             model = train(variant, args, seed, curve)
             elapsed = time.perf_counter() - t0  # includes the intermediate scoring
+            if args.save_dir:
+                model.save(f"{args.save_dir}/{variant}-s{seed}.zip")
             rate, rows = score(model, args, seed)
             for steps, at_rate, at_rows in curve.curve:
                 print(
