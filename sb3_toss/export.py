@@ -30,7 +30,7 @@ class GreedyPolicy(nn.Module):
         q_net = self.q_net
         if q_net.head == "critic":
             features = q_net.extract_features(obs, q_net.features_extractor)
-            best = q_net._search(features)
+            best = q_net._search(features, *q_net.act_search)
             return best + q_net.action_start, q_net._coordinate_values(features, best)
         q = q_net.q_values_flat(obs)
         return q_net.greedy_indices(q) + q_net.action_start, q

@@ -120,3 +120,42 @@ def test_registered_features_reach_the_critic():
     assert isinstance(net.features_module, TossFeatures)
     # The observation (6), the bins (6) and the eight features.
     assert net.torso[0].in_features == 6 + 6 + len(FEATURES)
+
+
+def test_a_wider_search_when_acting_leaves_training_unchanged(tmp_path):
+    """act_candidates / act_sweeps widen only the deterministic search: the training search
+    (exploration, its starts) is the narrow one's exactly, and the deterministic action is
+    the wide search's, also after the safe load."""
+    narrow = physics_model()
+    wide = BranchingDQN(
+        "MlpPolicy",
+        gym.make("sb3_toss/Toss-v0", cpattern="C1F1M0"),
+        gamma=0.0,
+        seed=0,
+        device="cpu",
+        policy_kwargs={
+            "head": "critic",
+            "action_features": "toss-ballistic",
+            "candidates": 256,
+            "act_candidates": 4096,
+            "act_sweeps": 3,
+        },
+    )
+    wide.q_net.load_state_dict(narrow.q_net.state_dict())
+    net = wide.q_net
+    np.testing.assert_array_equal(net.start_actions[:256], narrow.q_net.start_actions)
+    obs = th.as_tensor(np.random.default_rng(1).uniform(-1, 1, (64, 6)).astype(np.float32))
+    with th.no_grad():
+        np.testing.assert_array_equal(
+            net._predict(obs, deterministic=False), narrow.q_net._predict(obs, deterministic=False)
+        )
+        acted = net._predict(obs, deterministic=True)
+        features = net.extract_features(obs, net.features_extractor)
+        np.testing.assert_array_equal(acted, net._search(features, 4096, 3) + net.action_start)
+        # Its starts hold the narrow ones: the best start is at least as good.
+        best_wide = net.critic_values(obs, net._search(features, 4096, 0))
+        best_narrow = net.critic_values(obs, net._search(features, 256, 0))
+        assert (best_wide >= best_narrow).all() and (best_wide > best_narrow).any()
+    wide.save(tmp_path / "w.zip")
+    loaded = load_toss_model(tmp_path / "w.zip")
+    np.testing.assert_array_equal(loaded.predict(obs.numpy(), deterministic=True)[0], acted.numpy())

@@ -126,6 +126,11 @@ class BranchingQNetwork(BasePolicy):
         input per bin) or ``"value"`` (one input per factor, the bin scaled to [-1, 1], so
         that neighbouring bins, such as neighbouring joint angles, look alike)
     :param candidates: Sampled actions the critic's greedy search starts from
+    :param act_candidates: Sampled starts of the search when acting deterministically
+        (evaluation, deployment, export; default ``candidates``): the first ``candidates``
+        are the training search's, the rest a further fixed draw
+    :param act_sweeps: Rounds of coordinate ascent when acting deterministically (default
+        ``sweeps``)
     :param sweeps: Rounds of coordinate ascent after the sampled start
     :param n_critics: Critics, each with its own torso, trained on the same targets; the
         search maximises their minimum (pessimism against the search's own overestimates)
@@ -158,8 +163,17 @@ class BranchingQNetwork(BasePolicy):
         n_critics: int = 1,
         anchors: int = 0,
         action_features: str | None = None,
+        act_candidates: int | None = None,
+        act_sweeps: int | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if (act_candidates is not None and int(act_candidates) < 1) or (
+            act_sweeps is not None and int(act_sweeps) < 0
+        ):
+            raise UsageError(
+                f"act_candidates={act_candidates}, act_sweeps={act_sweeps}: need "
+                "act_candidates >= 1, act_sweeps >= 0 (or None)"
+            )
         if action_features is not None and head != "critic":
             raise UsageError(f"action_features={action_features!r} needs head='critic'")
         if int(anchors) < 0 or (int(anchors) and head != "critic"):
@@ -196,6 +210,8 @@ class BranchingQNetwork(BasePolicy):
         self.head_arch = list(head_arch) if head_arch is not None else [128]
         self.prefix_code = prefix_code
         self.candidates = int(candidates)
+        self.act_candidates = int(act_candidates) if act_candidates is not None else None
+        self.act_sweeps = int(act_sweeps) if act_sweeps is not None else None
         self.sweeps = int(sweeps)
         self.n_critics = int(n_critics)
         self.anchors = int(anchors)
@@ -269,6 +285,12 @@ class BranchingQNetwork(BasePolicy):
             start = th.stack(
                 [th.randint(int(n), (self.candidates,), generator=gen) for n in nvec], dim=1
             )
+            more = (self.act_candidates or 0) - self.candidates
+            if more > 0:
+                # A draw of its own, so that the training search's starts stay what they were.
+                gen = th.Generator().manual_seed(1)
+                extra = th.stack([th.randint(int(n), (more,), generator=gen) for n in nvec], 1)
+                start = th.cat([start, extra])
             self.register_buffer("start_actions", start, persistent=False)
             if self.anchors:
                 # Saved (persistent): the greedy action depends on them. Until the first
@@ -293,7 +315,7 @@ class BranchingQNetwork(BasePolicy):
         """
         if self.head == "critic":
             features = self.extract_features(obs, self.features_extractor)
-            return self._coordinate_values(features, self._search(features))
+            return self._coordinate_values(features, self._search(features, *self.act_search))
         latent = self.latent(obs)
         if self.head == "sequential":
             return self._decode(latent)
@@ -436,9 +458,16 @@ class BranchingQNetwork(BasePolicy):
         """
         return self.pad(self.q_values_flat(obs))
 
+    @property
+    def act_search(self) -> tuple[int, int]:
+        """Starts and sweeps of the critic's search when acting deterministically."""
+        candidates = self.act_candidates if self.act_candidates is not None else self.candidates
+        return candidates, self.act_sweeps if self.act_sweeps is not None else self.sweeps
+
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         if self.head == "critic":
-            return self.critic_greedy(observation) + self.action_start
+            search = self.act_search if deterministic else (None, None)
+            return self.critic_greedy(observation, *search) + self.action_start
         return self.greedy_indices(self.q_values_flat(observation)) + self.action_start
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -458,6 +487,8 @@ class BranchingQNetwork(BasePolicy):
                 n_critics=self.n_critics,
                 anchors=self.anchors,
                 action_features=self.action_features,
+                act_candidates=self.act_candidates,
+                act_sweeps=self.act_sweeps,
             )
         )
         return data
@@ -496,6 +527,9 @@ class BranchingDQNPolicy(DQNPolicy):
         :class:`BranchingQNetwork`
     :param action_features: Features of the action the critic also takes, see
         :class:`BranchingQNetwork`
+    :param act_candidates: Search starts when acting deterministically, see
+        :class:`BranchingQNetwork`
+    :param act_sweeps: Search sweeps when acting deterministically
     """
 
     q_net: BranchingQNetwork
@@ -522,6 +556,8 @@ class BranchingDQNPolicy(DQNPolicy):
         n_critics: int = 1,
         anchors: int = 0,
         action_features: str | None = None,
+        act_candidates: int | None = None,
+        act_sweeps: int | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
@@ -535,6 +571,8 @@ class BranchingDQNPolicy(DQNPolicy):
             "n_critics": n_critics,
             "anchors": anchors,
             "action_features": action_features,
+            "act_candidates": act_candidates,
+            "act_sweeps": act_sweeps,
         }
         super().__init__(
             observation_space,
