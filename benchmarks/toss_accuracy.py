@@ -11,6 +11,8 @@ Usage::
 
     python benchmarks/toss_accuracy.py runs/O1-seed0/model.zip --per-slot 15
     python benchmarks/toss_accuracy.py runs/O1-paper/model.zip --tosses 300
+    python benchmarks/toss_accuracy.py runs/O1-seed0/model.zip --act-candidates 16384 \
+        --act-sweeps 3
 """
 
 import argparse
@@ -40,6 +42,12 @@ def main() -> None:
     parser.add_argument("--object", default=None, help="object (default: the run's)")
     parser.add_argument("--arm", choices=("hand", "full"), default=None)
     parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument(
+        "--act-candidates", type=int, default=None, help="critic: search starts when acting"
+    )
+    parser.add_argument(
+        "--act-sweeps", type=int, default=None, help="critic: search sweeps when acting"
+    )
     args = parser.parse_args()
     if args.per_slot < 1 or args.tosses < 1:
         parser.error("--per-slot and --tosses must be at least 1")
@@ -58,6 +66,8 @@ def main() -> None:
         kwargs["object_name"] = args.object or config.get("object_name", "O1")
     try:
         model = load_toss_model(path)  # nothing in the file is unpickled
+        if args.act_candidates is not None or args.act_sweeps is not None:
+            model.q_net.set_act_search(args.act_candidates, args.act_sweeps)
         t0 = time.perf_counter()
         per_slot = args.tosses if kwargs["paper_state"] else args.per_slot
         table = slot_accuracy(model, kwargs, per_slot, args.seed)

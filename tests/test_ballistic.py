@@ -159,3 +159,26 @@ def test_a_wider_search_when_acting_leaves_training_unchanged(tmp_path):
     wide.save(tmp_path / "w.zip")
     loaded = load_toss_model(tmp_path / "w.zip")
     np.testing.assert_array_equal(loaded.predict(obs.numpy(), deterministic=True)[0], acted.numpy())
+
+
+def test_set_act_search_on_a_loaded_critic_matches_building_it_wide(tmp_path):
+    narrow = physics_model()
+    narrow.save(tmp_path / "n.zip")
+    loaded = load_toss_model(tmp_path / "n.zip")
+    loaded.q_net.set_act_search(1024, 3)
+    built = BranchingDQN(
+        "MlpPolicy",
+        gym.make("sb3_toss/Toss-v0"),
+        device="cpu",
+        policy_kwargs={
+            "head": "critic",
+            "action_features": "toss-ballistic",
+            "candidates": 256,
+            "act_candidates": 1024,
+            "act_sweeps": 3,
+        },
+    ).q_net
+    np.testing.assert_array_equal(loaded.q_net.start_actions, built.start_actions)
+    assert loaded.q_net.act_search == (1024, 3)
+    with pytest.raises(ValueError, match="act_candidates=0"):
+        loaded.q_net.set_act_search(0, 1)

@@ -285,12 +285,7 @@ class BranchingQNetwork(BasePolicy):
             start = th.stack(
                 [th.randint(int(n), (self.candidates,), generator=gen) for n in nvec], dim=1
             )
-            more = (self.act_candidates or 0) - self.candidates
-            if more > 0:
-                # A draw of its own, so that the training search's starts stay what they were.
-                gen = th.Generator().manual_seed(1)
-                extra = th.stack([th.randint(int(n), (more,), generator=gen) for n in nvec], 1)
-                start = th.cat([start, extra])
+            start = th.cat([start, self._more_starts(self.act_candidates)])
             self.register_buffer("start_actions", start, persistent=False)
             if self.anchors:
                 # Saved (persistent): the greedy action depends on them. Until the first
@@ -457,6 +452,25 @@ class BranchingQNetwork(BasePolicy):
             ``Q_d(s_b, a)`` and entries with ``a >= nvec[d]`` are ``-inf``.
         """
         return self.pad(self.q_values_flat(obs))
+
+    def _more_starts(self, act_candidates: int | None) -> th.Tensor:
+        """The starts beyond the training search's ``candidates`` for ``act_candidates``: a
+        draw of their own, so that the training search's starts stay what they were."""
+        more = max((act_candidates or 0) - self.candidates, 0)
+        gen = th.Generator().manual_seed(1)
+        return th.stack([th.randint(n, (more,), generator=gen) for n in self.bins], dim=1)
+
+    def set_act_search(self, candidates: int | None, sweeps: int | None) -> None:
+        """Change the deterministic search (``act_candidates``, ``act_sweeps``) of a built or
+        loaded critic; the training search is left as it is."""
+        if self.head != "critic":
+            raise UsageError(f"a search for acting needs head='critic', not {self.head!r}")
+        if (candidates is not None and candidates < 1) or (sweeps is not None and sweeps < 0):
+            raise UsageError(f"act_candidates={candidates}, act_sweeps={sweeps}: need >= 1, >= 0")
+        self.act_candidates, self.act_sweeps = candidates, sweeps
+        first = self.start_actions[: self.candidates]
+        more = self._more_starts(candidates).to(first.device)
+        self.start_actions = th.cat([first, more])
 
     @property
     def act_search(self) -> tuple[int, int]:
