@@ -28,6 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
 from sb3_toss.accuracy import slot_accuracy
+from sb3_toss.envs.ballistic import aimed_starts_spec
 from sb3_toss.envs.relabel import RelabelReplayBuffer
 
 CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
@@ -100,6 +101,19 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         },
         0.8,
     ),
+    # Search starts aimed at the target by the ballistic landing (spec added in train()).
+    "critic-physics-aimed": (
+        {
+            **CRITIC,
+            **PER_FACTOR,
+            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
+        },
+        0.8,
+    ),
+    "critic-joint-physics-aimed": (
+        {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
+        0.0,
+    ),
     "critic-physics-local": (
         {
             **CRITIC,
@@ -158,6 +172,9 @@ def train(
                 "free_only": variant == "critic-free-relabel",
             },
         }
+    if variant.endswith("-aimed"):
+        spec = aimed_starts_spec(env.unwrapped.obj, paper_state=args.setting == "paper")
+        kwargs = {**kwargs, "policy_kwargs": {**kwargs["policy_kwargs"], "search_starts": spec}}
     model = BranchingDQN("MlpPolicy", env, seed=seed, device="cpu", **kwargs, **extra)
     model.learn(args.steps, callback=callback)
     env.close()

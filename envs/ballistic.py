@@ -20,6 +20,8 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_toss.errors import UsageError
+
 from .kinematics import GRASP_DEPTH, MAX_JOINT_ACCELERATION, MAX_JOINT_SPEED, swing_frames
 from .robot import Robot
 from .scene import ARM_BASE_XY, PEDESTAL_HEIGHT, SHELF_HEIGHT
@@ -156,3 +158,86 @@ class TossFeatures(nn.Module):
         ]
         out = th.stack(columns, dim=-1).to(th.float32)
         return (out - self.centre) / self.scale if self.scaled else out
+
+
+class AimedStarts(nn.Module):
+    """Search starts for the critic aimed at the observed target: from a fixed pool of random
+    actions, those whose ballistic landing lies within ``window`` of the target along the
+    swing plane and whose tool arrives within ``tilt`` of upright (``benchmarks/
+    landing_by_row.py``: a box that arrives tilted never stays in its slot), in a fixed random
+    order; the best-aimed of the rest fill up when too few qualify.
+
+    :param grid: the container's inner corner and extent ``[x0, y0, sx, sy]`` (m), to read the
+        target from the last two observation entries as ``Toss-v0`` codes it
+    :param target: a fixed target distance along the swing plane instead (paper state)
+    :param pool: random actions to choose from
+    :param window: ballistic aim window (m)
+    :param tilt: largest tool tilt at landing (rad)
+    """
+
+    def __init__(
+        self,
+        grid: list[float] | None = None,
+        target: float | None = None,
+        pool: int = 65536,
+        window: float = 0.10,
+        tilt: float = 0.8,
+    ) -> None:
+        super().__init__()
+        from .robot import SWING_PLANE_OFFSET
+        from .toss_env import ACTION_NVEC
+
+        if (grid is None) == (target is None):
+            raise UsageError("AimedStarts needs grid=[x0, y0, sx, sy] or target=<distance>")
+        if grid is not None and len(grid) != 4:
+            raise UsageError(f"grid={grid}: expected [x0, y0, sx, sy]")
+        gen = th.Generator().manual_seed(2)
+        actions = th.stack([th.randint(n, (int(pool),), generator=gen) for n in ACTION_NVEC], 1)
+        raw = TossFeatures(scaled=False)(actions)
+        self.register_buffer("actions", actions, False)
+        self.register_buffer("land", raw[:, FEATURES.index("land_s")], False)
+        upright = raw[:, FEATURES.index("land_tilt")].abs() < float(tilt)
+        # Fixed random order within the window; outside it, by how far off the aim is.
+        order = th.rand(int(pool), generator=gen)
+        self.register_buffer("penalty", (~upright).float() * 100.0 + order, False)
+        self.window = float(window)
+        self.grid = [float(v) for v in grid] if grid is not None else None
+        self.target = float(target) if target is not None else None
+        self.offset = SWING_PLANE_OFFSET
+        self.base = ARM_BASE_XY
+
+    def target_distance(self, obs: th.Tensor) -> th.Tensor:
+        """The target's distance along its swing plane for each observation, shape (batch,)."""
+        if self.grid is None:
+            return obs.new_full((obs.shape[0],), self.target)
+        x0, y0, sx, sy = self.grid
+        x = (obs[:, -2] + 1.0) / 2.0 * sx + x0 - self.base[0]
+        y = (obs[:, -1] + 1.0) / 2.0 * sy + y0 - self.base[1]
+        return th.sqrt((x * x + y * y - self.offset**2).clamp(min=0.0))
+
+    def forward(self, obs: th.Tensor, k: int) -> th.Tensor:
+        """``k`` aimed starts per observation: 0-based bins, shape (batch, k, 6)."""
+        miss = (self.land.unsqueeze(0) - self.target_distance(obs).unsqueeze(1)).abs()
+        score = self.penalty + th.where(miss < self.window, 0.0, 10.0 + miss)
+        chosen = score.topk(min(k, score.shape[1]), dim=1, largest=False).indices
+        return self.actions[chosen]
+
+
+def aimed_starts_spec(obj, paper_state: bool = False, **kwargs) -> dict:
+    """``search_starts`` for a critic on ``Toss-v0`` with box ``obj``: the grid that codes
+    the target in the observation, or the paper state's fixed slot's distance.
+
+    :param obj: the :class:`~sb3_toss.objects.BoxObject` the env tosses
+    :param paper_state: the 4-value observation with its one fixed slot
+    :param kwargs: further :class:`AimedStarts` arguments (``pool``, ``window``, ``tilt``)
+    """
+    from .robot import plane_distance
+    from .scene import Grid
+    from .toss_env import PAPER_SLOT
+
+    grid = Grid(obj)
+    if paper_state:
+        target = plane_distance(grid.slot_center(*PAPER_SLOT), ARM_BASE_XY)
+        return {"name": "toss-aimed", "target": float(target), **kwargs}
+    (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
+    return {"name": "toss-aimed", "grid": [float(x0), float(y0), float(sx), float(sy)], **kwargs}

@@ -182,3 +182,62 @@ def test_set_act_search_on_a_loaded_critic_matches_building_it_wide(tmp_path):
     assert loaded.q_net.act_search == (1024, 3)
     with pytest.raises(ValueError, match="act_candidates=0"):
         loaded.q_net.set_act_search(0, 1)
+
+
+def test_aimed_starts_read_the_target_and_pick_aimed_upright_actions():
+    from sb3_toss.envs.ballistic import AimedStarts, aimed_starts_spec
+    from sb3_toss.envs.relabel import TossRelabeller
+    from sb3_toss.objects import get_object
+    from sb3_toss.reward import RewardConfig
+
+    obj = get_object("O1")
+    spec = aimed_starts_spec(obj)
+    assert spec.pop("name") == "toss-aimed"
+    starts = AimedStarts(**spec, pool=20000)
+    relabeller = TossRelabeller(obj, RewardConfig())
+    obs = th.zeros(relabeller.n_slots, 6)
+    obs[:, -2:] = th.as_tensor(relabeller.codes)
+    # The target distance decoded from the observation is the relabeller's.
+    np.testing.assert_allclose(starts.target_distance(obs).numpy(), relabeller.plane, atol=1e-6)
+    chosen = starts(obs, 64)
+    assert chosen.shape == (relabeller.n_slots, 64, 6)
+    f = {n: c for n, c in zip(FEATURES, np.moveaxis(toss_features(chosen.numpy()), -1, 0))}
+    miss = np.abs(f["land_s"] - relabeller.plane[:, None])
+    assert (miss < 0.10).all() and (np.abs(f["land_tilt"]) < 0.8).all()
+    # The paper state's fixed target.
+    paper = aimed_starts_spec(obj, paper_state=True)
+    assert paper["target"] == pytest.approx(relabeller.plane[relabeller.index((1, 2))])
+    with pytest.raises(ValueError, match="grid"):
+        AimedStarts()
+
+
+def test_critic_with_aimed_starts_acts_from_them_and_loads_safely(tmp_path):
+    from sb3_toss.envs.ballistic import aimed_starts_spec
+
+    env = gym.make("sb3_toss/Toss-v0")
+    spec = aimed_starts_spec(env.unwrapped.obj, pool=4096)
+    policy_kwargs = {
+        "head": "critic",
+        "action_features": "toss-ballistic",
+        "candidates": 128,
+        "sweeps": 0,
+        "search_starts": spec,
+    }
+    model = BranchingDQN("MlpPolicy", env, device="cpu", seed=0, policy_kwargs=policy_kwargs)
+    obs = np.random.default_rng(0).uniform(-1, 1, (9, 6)).astype(np.float32)
+    acted, _ = model.predict(obs, deterministic=True)
+    starts = model.q_net.starts_module(th.as_tensor(obs), 128).numpy()
+    # Without sweeps the greedy action is one of the observation's own aimed starts.
+    assert all((starts[i] == acted[i]).all(axis=1).any() for i in range(len(obs)))
+    model.save(tmp_path / "a.zip")
+    loaded = load_toss_model(tmp_path / "a.zip")
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
+    with pytest.raises(ValueError, match="search_starts="):
+        BranchingDQN(
+            "MlpPolicy",
+            env,
+            device="cpu",
+            policy_kwargs={"head": "critic", "search_starts": {"name": "toss-aimed"}},
+        )
+    with pytest.raises(ValueError, match="needs head='critic'"):
+        BranchingDQN("MlpPolicy", env, device="cpu", policy_kwargs={"search_starts": spec})

@@ -8,7 +8,9 @@ import pytest
 import torch as th
 
 from sb3_toss import BranchingDQN
+from sb3_toss.envs.ballistic import aimed_starts_spec
 from sb3_toss.envs.toss_env import TossEnv
+from sb3_toss.objects import get_object
 
 HEADS = {
     "branching": {"head": "branching"},
@@ -16,6 +18,11 @@ HEADS = {
     "sequential": {"head": "sequential"},
     "critic": {"head": "critic"},
     "critic-ballistic": {"head": "critic", "action_features": "toss-ballistic"},
+    "critic-aimed": {
+        "head": "critic",
+        "action_features": "toss-ballistic",
+        "search_starts": aimed_starts_spec(get_object("O1"), pool=4096),
+    },
 }
 
 

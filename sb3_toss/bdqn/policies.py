@@ -40,6 +40,27 @@ def register_action_features(name: str, entry_point: str) -> None:
     ACTION_FEATURES[str(name)] = str(entry_point)
 
 
+#: Search starts a critic can take from the observation instead of its fixed random ones, by
+#: name: ``"module:Class"`` of an ``nn.Module`` built with the spec's other entries, called
+#: as ``module(features, k)`` -> 0-based bins ``(batch, k, n_branches)``
+SEARCH_STARTS: dict[str, str] = {"toss-aimed": "sb3_toss.envs.ballistic:AimedStarts"}
+
+
+def make_search_starts(spec: dict[str, Any]) -> nn.Module:
+    """The search-starts module of ``spec`` (``{"name": ..., **its arguments}``)."""
+    if not isinstance(spec, dict) or spec.get("name") not in SEARCH_STARTS:
+        raise UsageError(
+            f"search_starts={spec!r}: expected {{'name': one of "
+            f"{', '.join(map(repr, SEARCH_STARTS))}, ...}}"
+        )
+    module, _, attr = SEARCH_STARTS[spec["name"]].partition(":")
+    kwargs = {k: v for k, v in spec.items() if k != "name"}
+    try:
+        return getattr(importlib.import_module(module), attr)(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"search_starts={spec!r}: {exc}") from None
+
+
 def make_action_features(name: str) -> nn.Module:
     """The features module registered as ``name``."""
     if name not in ACTION_FEATURES:
@@ -131,6 +152,10 @@ class BranchingQNetwork(BasePolicy):
         are the training search's, the rest a further fixed draw
     :param act_sweeps: Rounds of coordinate ascent when acting deterministically (default
         ``sweeps``)
+    :param search_starts: take the search's ``candidates`` starts from the observation
+        (``{"name": ..., **arguments}`` of :data:`SEARCH_STARTS`, for instance
+        ``"toss-aimed"``: actions whose ballistic landing is at the target) instead of the
+        fixed random ones
     :param sweeps: Rounds of coordinate ascent after the sampled start
     :param n_critics: Critics, each with its own torso, trained on the same targets; the
         search maximises their minimum (pessimism against the search's own overestimates)
@@ -165,8 +190,11 @@ class BranchingQNetwork(BasePolicy):
         action_features: str | None = None,
         act_candidates: int | None = None,
         act_sweeps: int | None = None,
+        search_starts: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        if search_starts is not None and head != "critic":
+            raise UsageError(f"search_starts={search_starts!r} needs head='critic'")
         if (act_candidates is not None and int(act_candidates) < 1) or (
             act_sweeps is not None and int(act_sweeps) < 0
         ):
@@ -216,6 +244,8 @@ class BranchingQNetwork(BasePolicy):
         self.n_critics = int(n_critics)
         self.anchors = int(anchors)
         self.action_features = action_features
+        self.search_starts = dict(search_starts) if search_starts is not None else None
+        self.starts_module = make_search_starts(search_starts) if search_starts else None
         features = make_action_features(action_features) if action_features else None
         self.features_module = features
 
@@ -374,11 +404,19 @@ class BranchingQNetwork(BasePolicy):
         self, features: th.Tensor, candidates: int | None = None, sweeps: int | None = None
     ) -> th.Tensor:
         batch = features.shape[0]
-        start = self.start_actions[: candidates or self.candidates]
-        if self.anchors:
-            start = th.cat([start, self.anchor_actions])
-        q = self._critic(features, start.unsqueeze(0).expand(batch, -1, -1))
-        best = start[q.max(dim=1).indices]
+        if self.starts_module is not None:
+            start = self.starts_module(features, candidates or self.candidates)
+            if self.anchors:
+                start = th.cat([start, self.anchor_actions.expand(batch, -1, -1)], dim=1)
+            q = self._critic(features, start)
+            index = q.max(dim=1).indices.view(-1, 1, 1).expand(-1, 1, self.n_branches)
+            best = start.gather(1, index).squeeze(1)
+        else:
+            start = self.start_actions[: candidates or self.candidates]
+            if self.anchors:
+                start = th.cat([start, self.anchor_actions])
+            q = self._critic(features, start.unsqueeze(0).expand(batch, -1, -1))
+            best = start[q.max(dim=1).indices]
         # th.where rather than in-place slices: the same result, and a traced graph (export)
         # keeps the batch size free.
         factor = th.arange(self.n_branches, device=best.device)
@@ -503,6 +541,7 @@ class BranchingQNetwork(BasePolicy):
                 action_features=self.action_features,
                 act_candidates=self.act_candidates,
                 act_sweeps=self.act_sweeps,
+                search_starts=self.search_starts,
             )
         )
         return data
@@ -544,6 +583,7 @@ class BranchingDQNPolicy(DQNPolicy):
     :param act_candidates: Search starts when acting deterministically, see
         :class:`BranchingQNetwork`
     :param act_sweeps: Search sweeps when acting deterministically
+    :param search_starts: Search starts from the observation, see :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -572,6 +612,7 @@ class BranchingDQNPolicy(DQNPolicy):
         action_features: str | None = None,
         act_candidates: int | None = None,
         act_sweeps: int | None = None,
+        search_starts: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
@@ -587,6 +628,7 @@ class BranchingDQNPolicy(DQNPolicy):
             "action_features": action_features,
             "act_candidates": act_candidates,
             "act_sweeps": act_sweeps,
+            "search_starts": search_starts,
         }
         super().__init__(
             observation_space,
