@@ -201,7 +201,8 @@ def test_aimed_starts_read_the_target_and_pick_aimed_upright_actions():
     np.testing.assert_allclose(starts.target_distance(obs).numpy(), relabeller.plane, atol=1e-6)
     chosen = starts(obs, 64)
     assert chosen.shape == (relabeller.n_slots, 64, 6)
-    f = {n: c for n, c in zip(FEATURES, np.moveaxis(toss_features(chosen.numpy()), -1, 0))}
+    columns = np.moveaxis(toss_features(chosen.numpy()), -1, 0)
+    f = dict(zip(FEATURES, columns, strict=True))
     miss = np.abs(f["land_s"] - relabeller.plane[:, None])
     assert (miss < 0.10).all() and (np.abs(f["land_tilt"]) < 0.8).all()
     # The paper state's fixed target.
