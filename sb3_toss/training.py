@@ -71,7 +71,7 @@ _FLOATS = (
     "exploration_fraction", "local_noise",
 )  # fmt: skip
 _STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
-_BOOLS = ("paper_state", "dueling")
+_BOOLS = ("paper_state", "dueling", "aimed_search")
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
 # room to spare; a buffer that would take more than half the machine's memory is refused.
 _BYTES_PER_TRANSITION = 256
@@ -175,6 +175,10 @@ class TrainConfig:
     :param action_features: features of the action the critic takes besides its bins
         (``"toss-ballistic"``: the swing's ballistic landing, see
         :mod:`~sb3_toss.envs.ballistic`); ``None``: the bins alone; critic head only
+    :param aimed_search: the critic's search starts from actions whose ballistic landing is
+        at the observed target and whose tool arrives upright
+        (:class:`~sb3_toss.envs.ballistic.AimedStarts`) instead of fixed random ones; needs
+        the critic head and the ``"toss-ballistic"`` features
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -207,6 +211,7 @@ class TrainConfig:
     branch_exploration: str = "independent"
     local_noise: float = 0.0
     action_features: str | None = "toss-ballistic"
+    aimed_search: bool = False
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -243,6 +248,11 @@ class TrainConfig:
                     f"action_features={self.action_features!r}: expected one of "
                     f"{', '.join(map(repr, ACTION_FEATURES))} or null"
                 )
+        if self.aimed_search and (self.head != "critic" or self.action_features is None):
+            raise UsageError(
+                "aimed_search=True needs head='critic' with action_features='toss-ballistic', "
+                f"got head={self.head!r}, action_features={self.action_features!r}"
+            )
         if self.local_noise < 0.0:
             raise UsageError(f"local_noise={self.local_noise} must be at least 0")
         ratio = self.relabel_ratio
@@ -420,6 +430,13 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
             },
         }
 
+    obj = (
+        custom_object(*config.size_mm)
+        if config.size_mm is not None
+        else get_object(config.object_name)
+    )
+    from sb3_toss.envs.ballistic import aimed_starts_spec
+
     model = BranchingDQN(
         "MlpPolicy",
         env,
@@ -436,6 +453,11 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
                 if config.head == "critic" and config.action_features
                 else {}
             ),
+            **(
+                {"search_starts": aimed_starts_spec(obj, paper_state=config.paper_state)}
+                if config.aimed_search
+                else {}
+            ),
         },
         tensorboard_log=tensorboard_log,
         seed=config.seed,
@@ -443,11 +465,6 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         **buffer,
     )
     # Saved with the model (plain JSON), so a model given for the wrong box is refused.
-    obj = (
-        custom_object(*config.size_mm)
-        if config.size_mm is not None
-        else get_object(config.object_name)
-    )
     from sb3_toss.models import TOSS_OBJECT
 
     setattr(model, TOSS_OBJECT, {"name": obj.name, "size_mm": [round(v, 3) for v in obj.size_mm]})

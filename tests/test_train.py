@@ -41,6 +41,8 @@ def test_config_round_trip(tmp_path):
         ({"action_features": "gravity"}, "action_features='gravity'"),
         ({"action_features": 3}, "action_features=3 must be a name"),
         ({"local_noise": -1.0}, "local_noise=-1.0 must be at least 0"),
+        ({"aimed_search": True, "head": "branching"}, "aimed_search=True needs head='critic'"),
+        ({"aimed_search": "yes"}, "aimed_search='yes' must be true or false"),
         ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
         ({"cpattern": 3}, "cpattern=3 must be a C-pattern label"),
         ({"learning_rate": "fast"}, "learning_rate='fast' must be a finite number"),
@@ -99,6 +101,14 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
+
+
+def test_train_with_aimed_search(tmp_path):
+    config = replace(TINY, aimed_search=True, prior_episodes=0)
+    train(config, tmp_path, progress_bar=False)
+    loaded = BranchingDQN.load(tmp_path / "model.zip")
+    assert loaded.q_net.search_starts["name"] == "toss-aimed"
+    assert len(loaded.q_net.search_starts["grid"]) == 4
 
 
 def test_train_sequential_heads_on_the_full_arm(tmp_path):
