@@ -110,6 +110,19 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         },
         0.8,
     ),
+    # The same starts when acting only: training is critic-physics's exactly.
+    "critic-physics-aimed-act": (
+        {
+            **CRITIC,
+            **PER_FACTOR,
+            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
+        },
+        0.8,
+    ),
+    "critic-joint-physics-aimed-act": (
+        {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
+        0.0,
+    ),
     "critic-joint-physics-aimed": (
         {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
         0.0,
@@ -172,9 +185,14 @@ def train(
                 "free_only": variant == "critic-free-relabel",
             },
         }
-    if variant.endswith("-aimed"):
+    if "-aimed" in variant:
         spec = aimed_starts_spec(env.unwrapped.obj, paper_state=args.setting == "paper")
-        kwargs = {**kwargs, "policy_kwargs": {**kwargs["policy_kwargs"], "search_starts": spec}}
+        policy_kwargs = {
+            **kwargs["policy_kwargs"],
+            "search_starts": spec,
+            "starts_in_training": not variant.endswith("-act"),
+        }
+        kwargs = {**kwargs, "policy_kwargs": policy_kwargs}
     model = BranchingDQN("MlpPolicy", env, seed=seed, device="cpu", **kwargs, **extra)
     model.learn(args.steps, callback=callback)
     env.close()

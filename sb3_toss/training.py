@@ -46,6 +46,7 @@ PAPER_LEARNER: dict[str, Any] = {
     "branch_exploration": "joint",
     "exploration_fraction": 1.0,
     "action_features": None,
+    "aimed_search": False,
 }
 
 
@@ -175,10 +176,12 @@ class TrainConfig:
     :param action_features: features of the action the critic takes besides its bins
         (``"toss-ballistic"``: the swing's ballistic landing, see
         :mod:`~sb3_toss.envs.ballistic`); ``None``: the bins alone; critic head only
-    :param aimed_search: the critic's search starts from actions whose ballistic landing is
-        at the observed target and whose tool arrives upright
-        (:class:`~sb3_toss.envs.ballistic.AimedStarts`) instead of fixed random ones; needs
-        the critic head and the ``"toss-ballistic"`` features
+    :param aimed_search: when acting deterministically (evaluation, the arrangement, every
+        command that uses the model), the critic's search starts from actions whose
+        ballistic landing is at the target and whose tool arrives upright
+        (:class:`~sb3_toss.envs.ballistic.AimedStarts`) instead of fixed random ones
+        (default); training's search is unchanged. The critic head only; the other heads
+        ignore it
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -211,7 +214,7 @@ class TrainConfig:
     branch_exploration: str = "independent"
     local_noise: float = 0.0
     action_features: str | None = "toss-ballistic"
-    aimed_search: bool = False
+    aimed_search: bool = True
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -248,11 +251,6 @@ class TrainConfig:
                     f"action_features={self.action_features!r}: expected one of "
                     f"{', '.join(map(repr, ACTION_FEATURES))} or null"
                 )
-        if self.aimed_search and (self.head != "critic" or self.action_features is None):
-            raise UsageError(
-                "aimed_search=True needs head='critic' with action_features='toss-ballistic', "
-                f"got head={self.head!r}, action_features={self.action_features!r}"
-            )
         if self.local_noise < 0.0:
             raise UsageError(f"local_noise={self.local_noise} must be at least 0")
         ratio = self.relabel_ratio
@@ -455,7 +453,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
             ),
             **(
                 {"search_starts": aimed_starts_spec(obj, paper_state=config.paper_state)}
-                if config.aimed_search
+                if config.head == "critic" and config.aimed_search
                 else {}
             ),
         },

@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+import torch as th
 
 from sb3_toss import BranchingDQN
 from sb3_toss.reward import RewardConfig
@@ -41,7 +42,6 @@ def test_config_round_trip(tmp_path):
         ({"action_features": "gravity"}, "action_features='gravity'"),
         ({"action_features": 3}, "action_features=3 must be a name"),
         ({"local_noise": -1.0}, "local_noise=-1.0 must be at least 0"),
-        ({"aimed_search": True, "head": "branching"}, "aimed_search=True needs head='critic'"),
         ({"aimed_search": "yes"}, "aimed_search='yes' must be true or false"),
         ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
         ({"cpattern": 3}, "cpattern=3 must be a C-pattern label"),
@@ -103,12 +103,24 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     )
 
 
-def test_train_with_aimed_search(tmp_path):
-    config = replace(TINY, aimed_search=True, prior_episodes=0)
-    train(config, tmp_path, progress_bar=False)
-    loaded = BranchingDQN.load(tmp_path / "model.zip")
-    assert loaded.q_net.search_starts["name"] == "toss-aimed"
-    assert len(loaded.q_net.search_starts["grid"]) == 4
+def test_aimed_search_when_acting_leaves_training_bit_identical(tmp_path):
+    """The default aims the search when acting only: the trained weights, the reward log and
+    the training search's actions are those of a run without it."""
+    config = replace(TINY, prior_episodes=0)
+    train(config, tmp_path / "aimed", progress_bar=False)
+    train(replace(config, aimed_search=False), tmp_path / "plain", progress_bar=False)
+    aimed = BranchingDQN.load(tmp_path / "aimed" / "model.zip")
+    plain = BranchingDQN.load(tmp_path / "plain" / "model.zip")
+    assert aimed.q_net.search_starts["name"] == "toss-aimed"
+    assert len(aimed.q_net.search_starts["grid"]) == 4
+    assert plain.q_net.search_starts is None
+    for a, b in zip(
+        aimed.policy.state_dict().values(), plain.policy.state_dict().values(), strict=True
+    ):
+        assert th.equal(a, b)
+    log_a = pd.read_csv(tmp_path / "aimed" / "rewards.csv")
+    log_b = pd.read_csv(tmp_path / "plain" / "rewards.csv")
+    pd.testing.assert_frame_equal(log_a, log_b)
 
 
 def test_train_sequential_heads_on_the_full_arm(tmp_path):

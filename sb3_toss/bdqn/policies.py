@@ -155,7 +155,9 @@ class BranchingQNetwork(BasePolicy):
     :param search_starts: take the search's ``candidates`` starts from the observation
         (``{"name": ..., **arguments}`` of :data:`SEARCH_STARTS`, for instance
         ``"toss-aimed"``: actions whose ballistic landing is at the target) instead of the
-        fixed random ones
+        fixed random ones, when acting deterministically (evaluation, deployment, export)
+    :param starts_in_training: use ``search_starts`` in training's search too (exploration's
+        greedy actions and the TD target's), not only when acting
     :param sweeps: Rounds of coordinate ascent after the sampled start
     :param n_critics: Critics, each with its own torso, trained on the same targets; the
         search maximises their minimum (pessimism against the search's own overestimates)
@@ -191,6 +193,7 @@ class BranchingQNetwork(BasePolicy):
         act_candidates: int | None = None,
         act_sweeps: int | None = None,
         search_starts: dict[str, Any] | None = None,
+        starts_in_training: bool = False,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         if search_starts is not None and head != "critic":
@@ -246,6 +249,7 @@ class BranchingQNetwork(BasePolicy):
         self.action_features = action_features
         self.search_starts = dict(search_starts) if search_starts is not None else None
         self.starts_module = make_search_starts(search_starts) if search_starts else None
+        self.starts_in_training = bool(starts_in_training)
         features = make_action_features(action_features) if action_features else None
         self.features_module = features
 
@@ -374,7 +378,11 @@ class BranchingQNetwork(BasePolicy):
         return self._critic(features, indices.unsqueeze(1), each).squeeze(1)
 
     def critic_greedy(
-        self, obs: PyTorchObs, candidates: int | None = None, sweeps: int | None = None
+        self,
+        obs: PyTorchObs,
+        candidates: int | None = None,
+        sweeps: int | None = None,
+        acting: bool = False,
     ) -> th.Tensor:
         """
         The critic's greedy action: the best sampled start, improved by coordinate ascent.
@@ -382,10 +390,11 @@ class BranchingQNetwork(BasePolicy):
         :param obs: Observation
         :param candidates: How many of the sampled starts to try (default all)
         :param sweeps: Rounds of coordinate ascent (default the network's)
+        :param acting: for a deterministic action (``search_starts`` apply)
         :return: 0-based bins, shape ``(batch, n_branches)``
         """
         features = self.extract_features(obs, self.features_extractor)
-        return self._search(features, candidates, sweeps)
+        return self._search(features, candidates, sweeps, acting)
 
     def _critic(self, features: th.Tensor, indices: th.Tensor, each: bool = False) -> th.Tensor:
         """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
@@ -401,10 +410,14 @@ class BranchingQNetwork(BasePolicy):
         return q if each else q.min(dim=2).values
 
     def _search(
-        self, features: th.Tensor, candidates: int | None = None, sweeps: int | None = None
+        self,
+        features: th.Tensor,
+        candidates: int | None = None,
+        sweeps: int | None = None,
+        acting: bool = True,
     ) -> th.Tensor:
         batch = features.shape[0]
-        if self.starts_module is not None:
+        if self.starts_module is not None and (acting or self.starts_in_training):
             start = self.starts_module(features, candidates or self.candidates)
             if self.anchors:
                 start = th.cat([start, self.anchor_actions.expand(batch, -1, -1)], dim=1)
@@ -519,7 +532,7 @@ class BranchingQNetwork(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         if self.head == "critic":
             search = self.act_search if deterministic else (None, None)
-            return self.critic_greedy(observation, *search) + self.action_start
+            return self.critic_greedy(observation, *search, deterministic) + self.action_start
         return self.greedy_indices(self.q_values_flat(observation)) + self.action_start
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -542,6 +555,7 @@ class BranchingQNetwork(BasePolicy):
                 act_candidates=self.act_candidates,
                 act_sweeps=self.act_sweeps,
                 search_starts=self.search_starts,
+                starts_in_training=self.starts_in_training,
             )
         )
         return data
@@ -584,6 +598,7 @@ class BranchingDQNPolicy(DQNPolicy):
         :class:`BranchingQNetwork`
     :param act_sweeps: Search sweeps when acting deterministically
     :param search_starts: Search starts from the observation, see :class:`BranchingQNetwork`
+    :param starts_in_training: ``search_starts`` in training's search too
     """
 
     q_net: BranchingQNetwork
@@ -613,6 +628,7 @@ class BranchingDQNPolicy(DQNPolicy):
         act_candidates: int | None = None,
         act_sweeps: int | None = None,
         search_starts: dict[str, Any] | None = None,
+        starts_in_training: bool = False,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
@@ -629,6 +645,7 @@ class BranchingDQNPolicy(DQNPolicy):
             "act_candidates": act_candidates,
             "act_sweeps": act_sweeps,
             "search_starts": search_starts,
+            "starts_in_training": starts_in_training,
         }
         super().__init__(
             observation_space,
