@@ -33,6 +33,8 @@ from sb3_toss.envs.relabel import RelabelReplayBuffer
 
 CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
 PER_FACTOR = {"branch_exploration": "independent", "exploration_fraction": 0.5}
+#: The critic with the swing's ballistic landing as a further input (envs/ballistic.py)
+BALLISTIC = {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}}
 #: name -> (BranchingDQN keyword arguments, share of minibatches relabelled)
 VARIANTS: dict[str, tuple[dict, float]] = {
     "paper": ({}, 0.0),
@@ -76,18 +78,14 @@ VARIANTS: dict[str, tuple[dict, float]] = {
     "critic-joint-lrdecay": ({**CRITIC, "learning_rate": lambda p: 1e-4 + 9e-4 * p}, 0.0),
     # The ballistic landing of the swing as a further input (residual physics).
     "critic-physics": (
-        {
-            **CRITIC,
-            **PER_FACTOR,
-            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
-        },
+        {**BALLISTIC, **PER_FACTOR},
         0.8,
     ),
     "critic-joint-physics": (
-        {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
+        BALLISTIC,
         0.0,
     ),
-    # Local exploration: a rounded Gaussian step of one bin on the greedy factors.
+    # A wider search, in training and acting.
     "critic-physics-search": (
         {
             **CRITIC,
@@ -101,47 +99,32 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         },
         0.8,
     ),
-    # Search starts aimed at the target by the ballistic landing (spec added in train()).
+    # Search starts aimed at the target by the ballistic landing (spec added in train()),
+    # in training and acting ...
     "critic-physics-aimed": (
-        {
-            **CRITIC,
-            **PER_FACTOR,
-            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
-        },
+        {**BALLISTIC, **PER_FACTOR},
         0.8,
     ),
-    # The same starts when acting only: training is critic-physics's exactly.
+    # ... or when acting only (sb3-toss train's default): training is critic-physics's.
     "critic-physics-aimed-act": (
-        {
-            **CRITIC,
-            **PER_FACTOR,
-            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
-        },
+        {**BALLISTIC, **PER_FACTOR},
         0.8,
     ),
     "critic-joint-physics-aimed-act": (
-        {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
+        BALLISTIC,
         0.0,
     ),
     "critic-joint-physics-aimed": (
-        {**CRITIC, "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"}},
+        BALLISTIC,
         0.0,
     ),
+    # Local exploration: a rounded Gaussian step of one bin on the greedy factors.
     "critic-physics-local": (
-        {
-            **CRITIC,
-            **PER_FACTOR,
-            "local_noise": 1.0,
-            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
-        },
+        {**BALLISTIC, **PER_FACTOR, "local_noise": 1.0},
         0.8,
     ),
     "critic-joint-physics-local": (
-        {
-            **CRITIC,
-            "local_noise": 1.0,
-            "policy_kwargs": {"head": "critic", "action_features": "toss-ballistic"},
-        },
+        {**BALLISTIC, "local_noise": 1.0},
         0.0,
     ),
     "critic-deep": (
