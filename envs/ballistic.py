@@ -27,6 +27,8 @@ from .robot import Robot
 from .scene import ARM_BASE_XY, PEDESTAL_HEIGHT, SHELF_HEIGHT
 
 GRAVITY = 9.81
+#: Largest pool of AimedStarts (a model's settings must not ask for unbounded memory)
+MAX_POOL = 1 << 20
 #: d(tilt)/d(q2 + q3 + q4): the joints' angles add up to the tool's pitch in the plane
 #: (checked against the kinematics in the tests)
 SPIN_SIGN = -1.0
@@ -191,6 +193,8 @@ class AimedStarts(nn.Module):
             raise UsageError("AimedStarts needs grid=[x0, y0, sx, sy] or target=<distance>")
         if grid is not None and len(grid) != 4:
             raise UsageError(f"grid={grid}: expected [x0, y0, sx, sy]")
+        if not 1 <= int(pool) <= MAX_POOL:
+            raise UsageError(f"pool={pool}: expected 1 to {MAX_POOL} actions")
         gen = th.Generator().manual_seed(2)
         actions = th.stack([th.randint(n, (int(pool),), generator=gen) for n in ACTION_NVEC], 1)
         raw = TossFeatures(scaled=False)(actions)

@@ -46,69 +46,28 @@ def register_action_features(name: str, entry_point: str) -> None:
 SEARCH_STARTS: dict[str, str] = {"toss-aimed": "sb3_toss.envs.ballistic:AimedStarts"}
 
 
-def make_search_starts(spec: dict[str, Any]) -> nn.Module:
-    """The search-starts module of ``spec`` (``{"name": ..., **its arguments}``)."""
-    if not isinstance(spec, dict) or spec.get("name") not in SEARCH_STARTS:
-        raise UsageError(
-            f"search_starts={spec!r}: expected {{'name': one of "
-            f"{', '.join(map(repr, SEARCH_STARTS))}, ...}}"
-        )
-    module, _, attr = SEARCH_STARTS[spec["name"]].partition(":")
-    kwargs = {k: v for k, v in spec.items() if k != "name"}
+def _build(registry: dict[str, str], name: Any, what: str, **kwargs: Any) -> nn.Module:
+    """The module registered as ``name`` in ``registry``, built with ``kwargs``."""
+    if not isinstance(name, str) or name not in registry:
+        raise UsageError(f"{what}: expected one of {', '.join(map(repr, registry))}")
+    module, _, attr = registry[name].partition(":")
     try:
         return getattr(importlib.import_module(module), attr)(**kwargs)
     except (TypeError, ValueError) as exc:
-        raise UsageError(f"search_starts={spec!r}: {exc}") from None
+        raise UsageError(f"{what}: {exc}") from None
+
+
+def make_search_starts(spec: dict[str, Any]) -> nn.Module:
+    """The search-starts module of ``spec`` (``{"name": ..., **its arguments}``)."""
+    if not isinstance(spec, dict):
+        raise UsageError(f"search_starts={spec!r}: expected {{'name': ..., **arguments}}")
+    kwargs = {k: v for k, v in spec.items() if k != "name"}
+    return _build(SEARCH_STARTS, spec.get("name"), f"search_starts={spec!r}", **kwargs)
 
 
 def make_action_features(name: str) -> nn.Module:
     """The features module registered as ``name``."""
-    if name not in ACTION_FEATURES:
-        raise UsageError(
-            f"action_features={name!r}: expected one of {', '.join(map(repr, ACTION_FEATURES))}"
-        )
-    module, _, attr = ACTION_FEATURES[name].partition(":")
-    return getattr(importlib.import_module(module), attr)()
-
-
-def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN") -> None:
-    """
-    Raise a readable error unless ``action_space`` is a 1-D ``MultiDiscrete`` space.
-
-    :param action_space: The action space to check
-    :param owner: Name used in the error message
-    """
-    if not isinstance(action_space, spaces.MultiDiscrete):
-        raise TypeError(
-            f"{owner} needs a MultiDiscrete action space, got {action_space!r}. "
-            "Use stable_baselines3.DQN for Discrete actions."
-        )
-    if len(action_space.nvec.shape) != 1:
-        raise UsageError(
-            f"{owner} needs a MultiDiscrete action space with a 1-D nvec, "
-            f"got {action_space!r} with nvec of shape {action_space.nvec.shape}"
-        )
-
-
-def dueling_aggregate(
-    value: th.Tensor, advantages: th.Tensor, branch_index: th.Tensor, nvec: th.Tensor
-) -> th.Tensor:
-    """
-    Dueling aggregation of BDQ, done on all branches at once.
-
-    ``Q_d(s, a) = V(s) + A_d(s, a) - mean_a' A_d(s, a')`` for every branch ``d``.
-
-    :param value: State value, shape ``(batch, 1)``
-    :param advantages: Concatenated advantages of all branches, shape ``(batch, sum(nvec))``
-    :param branch_index: Branch of every advantage column, shape ``(sum(nvec),)``
-    :param nvec: Number of actions of every branch, shape ``(n_branches,)``
-    :return: Concatenated Q-values, shape ``(batch, sum(nvec))``
-    """
-    sums = advantages.new_zeros(advantages.shape[0], nvec.shape[0]).index_add_(
-        1, branch_index, advantages
-    )
-    means = sums / nvec.to(advantages.dtype)
-    return value + advantages - means[:, branch_index]
+    return _build(ACTION_FEATURES, name, f"action_features={name!r}")
 
 
 class BranchingQNetwork(BasePolicy):
