@@ -70,6 +70,46 @@ def make_action_features(name: str) -> nn.Module:
     return _build(ACTION_FEATURES, name, f"action_features={name!r}")
 
 
+def check_multidiscrete(action_space: spaces.Space, owner: str = "BranchingDQN") -> None:
+    """
+    Raise a readable error unless ``action_space`` is a 1-D ``MultiDiscrete`` space.
+
+    :param action_space: The action space to check
+    :param owner: Name used in the error message
+    """
+    if not isinstance(action_space, spaces.MultiDiscrete):
+        raise TypeError(
+            f"{owner} needs a MultiDiscrete action space, got {action_space!r}. "
+            "Use stable_baselines3.DQN for Discrete actions."
+        )
+    if len(action_space.nvec.shape) != 1:
+        raise UsageError(
+            f"{owner} needs a MultiDiscrete action space with a 1-D nvec, "
+            f"got {action_space!r} with nvec of shape {action_space.nvec.shape}"
+        )
+
+
+def dueling_aggregate(
+    value: th.Tensor, advantages: th.Tensor, branch_index: th.Tensor, nvec: th.Tensor
+) -> th.Tensor:
+    """
+    Dueling aggregation of BDQ, done on all branches at once.
+
+    ``Q_d(s, a) = V(s) + A_d(s, a) - mean_a' A_d(s, a')`` for every branch ``d``.
+
+    :param value: State value, shape ``(batch, 1)``
+    :param advantages: Concatenated advantages of all branches, shape ``(batch, sum(nvec))``
+    :param branch_index: Branch of every advantage column, shape ``(sum(nvec),)``
+    :param nvec: Number of actions of every branch, shape ``(n_branches,)``
+    :return: Concatenated Q-values, shape ``(batch, sum(nvec))``
+    """
+    sums = advantages.new_zeros(advantages.shape[0], nvec.shape[0]).index_add_(
+        1, branch_index, advantages
+    )
+    means = sums / nvec.to(advantages.dtype)
+    return value + advantages - means[:, branch_index]
+
+
 class BranchingQNetwork(BasePolicy):
     """
     Action-branching Q-network: a shared torso and one linear head per action factor.
