@@ -54,13 +54,14 @@ _CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0, 0.0, -3.0])
 _SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0, 1.5, 1.0])
 
 
-def _bins_to_radians(bins: np.ndarray) -> np.ndarray:
-    from .toss_env import ACTION_NVEC, ACTION_RANGES_DEG
+def _angle_grid() -> tuple[np.ndarray, np.ndarray]:
+    """Joint angles of bin 0 and the step per bin (rad), factor by factor, from the env's own
+    bins-to-angles map."""
+    from .toss_env import action_to_angles
 
-    lo = np.array([r[0] for r in ACTION_RANGES_DEG])
-    hi = np.array([r[1] for r in ACTION_RANGES_DEG])
-    n = np.array(ACTION_NVEC)
-    return np.radians(lo + (hi - lo) * bins / (n - 1))
+    zero, one = np.zeros(6, np.int64), np.ones(6, np.int64)
+    lo = np.concatenate(action_to_angles(zero))
+    return lo, np.concatenate(action_to_angles(one)) - lo
 
 
 @functools.lru_cache(maxsize=1)
@@ -72,7 +73,8 @@ def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     grids = np.meshgrid(*(np.arange(n) for n in ACTION_NVEC[3:]), indexing="ij")
     release_bins = np.stack([g.reshape(-1) for g in grids], axis=1)
-    q234 = _bins_to_radians(np.concatenate([np.zeros_like(release_bins), release_bins], 1))[:, 3:]
+    lo, step = _angle_grid()
+    q234 = lo[3:] + step[3:] * release_bins
     q1 = 0.0
     direction = Robot(None, (*ARM_BASE_XY, PEDESTAL_HEIGHT), math.pi).toss_direction(q1)
     q5, q6 = Robot.wrist(q1)
@@ -107,14 +109,13 @@ class TossFeatures(nn.Module):
 
     def __init__(self, scaled: bool = True) -> None:
         super().__init__()
-        from .toss_env import ACTION_NVEC, ACTION_RANGES_DEG
+        from .toss_env import ACTION_NVEC
 
         position, jac, tilt = release_table()
         self.register_buffer("position", th.as_tensor(position, dtype=th.float32), False)
         self.register_buffer("jac", th.as_tensor(jac, dtype=th.float32), False)
         self.register_buffer("tilt", th.as_tensor(tilt, dtype=th.float32), False)
-        lo = np.radians([r[0] for r in ACTION_RANGES_DEG])
-        step = np.radians([(r[1] - r[0]) for r in ACTION_RANGES_DEG]) / (np.array(ACTION_NVEC) - 1)
+        lo, step = _angle_grid()
         self.register_buffer("lo", th.as_tensor(lo, dtype=th.float32), False)
         self.register_buffer("step", th.as_tensor(step, dtype=th.float32), False)
         strides = np.array([ACTION_NVEC[4] * ACTION_NVEC[5], ACTION_NVEC[5], 1])

@@ -175,7 +175,8 @@ class TrainConfig:
         a rounded Gaussian step on every factor epsilon leaves greedy (0: none)
     :param action_features: features of the action the critic takes besides its bins
         (``"toss-ballistic"``: the swing's ballistic landing, see
-        :mod:`~sb3_toss.envs.ballistic`); ``None``: the bins alone; critic head only
+        :mod:`~sb3_toss.envs.ballistic`, the default); ``None``: the bins alone. The critic
+        head only; the other heads ignore it
     :param aimed_search: when acting deterministically (evaluation, the arrangement, every
         command that uses the model), the critic's search starts from actions whose
         ballistic landing is at the target and whose tool arrives upright
