@@ -50,8 +50,17 @@ def main() -> None:
     parser.add_argument("--tilt", type=float, default=0.8, help="tilt at landing (rad)")
     parser.add_argument("--pool", type=int, default=65536, help="random actions to pick from")
     args = parser.parse_args()
+    if args.per_slot < 1:
+        parser.error(f"--per-slot {args.per_slot}: must be at least 1")
     th.set_num_threads(1)
-    model = load_toss_model(args.model)
+    try:  # every bad input before the first toss, as one line
+        model = load_toss_model(args.model)
+        spec = aimed_starts_spec(
+            get_object(args.object), pool=args.pool, window=args.window, tilt=args.tilt
+        )
+        starts = make_search_starts(spec)
+    except ValueError as exc:
+        parser.error(str(exc))
     net = model.q_net
     if net.head != "critic" or net.action_features != "toss-ballistic":
         parser.error(f"{args.model}: needs a critic with action_features='toss-ballistic'")
@@ -60,10 +69,7 @@ def main() -> None:
     t0 = time.perf_counter()
     env_kwargs = {"object_name": args.object}
     own = rows_of(slot_accuracy(model, env_kwargs, args.per_slot, args.seed))
-    spec = aimed_starts_spec(
-        get_object(args.object), pool=args.pool, window=args.window, tilt=args.tilt
-    )
-    net.search_starts, net.starts_module = spec, make_search_starts(spec)
+    net.search_starts, net.starts_module = spec, starts
     aimed = rows_of(slot_accuracy(model, env_kwargs, args.per_slot, args.seed))
     print(json.dumps({"model": args.model, "own_search": own, "aimed_search": aimed}))
     print(f"({time.perf_counter() - t0:.0f} s)")

@@ -196,6 +196,8 @@ class AimedStarts(nn.Module):
             raise UsageError(f"grid={grid}: expected [x0, y0, sx, sy]")
         if not 1 <= int(pool) <= MAX_POOL:
             raise UsageError(f"pool={pool}: expected 1 to {MAX_POOL} actions")
+        if not (float(window) > 0.0 and float(tilt) > 0.0):
+            raise UsageError(f"window={window}, tilt={tilt}: both must be positive")
         gen = th.Generator().manual_seed(2)
         actions = th.stack([th.randint(n, (int(pool),), generator=gen) for n in ACTION_NVEC], 1)
         raw = TossFeatures(scaled=False)(actions)

@@ -210,6 +210,10 @@ def test_aimed_starts_read_the_target_and_pick_aimed_upright_actions():
     assert paper["target"] == pytest.approx(relabeller.plane[relabeller.index((1, 2))])
     with pytest.raises(ValueError, match="grid"):
         AimedStarts()
+    with pytest.raises(ValueError, match="pool=0"):
+        AimedStarts(**spec, pool=0)
+    with pytest.raises(ValueError, match="window=-1"):
+        AimedStarts(**spec, window=-1.0)
 
 
 def test_critic_with_aimed_starts_acts_from_them_and_loads_safely(tmp_path):
