@@ -105,6 +105,15 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         {**BALLISTIC, **PER_FACTOR},
         0.8,
     ),
+    # ... from a quarter as many starts, a quarter of the search's cost ...
+    "critic-physics-aimed512": (
+        {
+            **BALLISTIC,
+            **PER_FACTOR,
+            "policy_kwargs": {**BALLISTIC["policy_kwargs"], "candidates": 512},
+        },
+        0.8,
+    ),
     # ... or when acting only (sb3-toss train's default): training is critic-physics's.
     "critic-physics-aimed-act": (
         {**BALLISTIC, **PER_FACTOR},
@@ -132,6 +141,11 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         0.8,
     ),
 }
+#: Variants whose relabelling aims this share of the relabelled rows at the slot the box
+#: landed nearest (``RelabelReplayBuffer(achieved_ratio=...)``) rather than a random one
+ACHIEVED = {"critic-physics-achieved": 0.5, "critic-physics-achieved-all": 1.0}
+VARIANTS["critic-physics-achieved"] = VARIANTS["critic-physics"]
+VARIANTS["critic-physics-achieved-all"] = VARIANTS["critic-physics"]
 
 
 class ScoreAt(BaseCallback):
@@ -166,6 +180,7 @@ def train(
                 "relabeller": env.unwrapped.relabeller(),
                 "relabel_ratio": relabel,
                 "free_only": variant == "critic-free-relabel",
+                "achieved_ratio": ACHIEVED.get(variant, 0.0),
             },
         }
     if "-aimed" in variant:

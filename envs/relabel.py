@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_toss.errors import UsageError
 from sb3_toss.objects import BoxObject
 from sb3_toss.outcome import TossOutcome
-from sb3_toss.reward import RewardConfig, reward_terms
+from sb3_toss.reward import RewardConfig, main_rewards, reward_terms
 
 from .robot import plane_distance
 from .scene import ARM_BASE_XY, Grid
@@ -120,6 +120,12 @@ class TossRelabeller:
         return float(reward_terms(outcome, self.reward_config)["reward"])
 
 
+    def rewards(self, landings: np.ndarray) -> np.ndarray:
+        """:meth:`reward` of many landings at once: rows of :data:`LANDING_KEYS`."""
+        columns = np.asarray(landings, dtype=np.float64).T
+        return main_rewards(columns[0] != 0.0, *columns[1:], cfg=self.reward_config)
+
+
 class RelabelReplayBuffer(ReplayBuffer):
     """A replay buffer for ``Toss-v0`` that aims part of every minibatch at other slots.
 
@@ -134,6 +140,9 @@ class RelabelReplayBuffer(ReplayBuffer):
     :param relabel_ratio: share of each minibatch aimed elsewhere, in [0, 1]
     :param free_only: relabel only tosses whose box touched no wall and no neighbour (their
         landing is the one most likely to be the same elsewhere); the others keep their slot
+    :param achieved_ratio: share of the relabelled rows aimed at the slot the box landed
+        nearest (a random column, the row whose distance along the plane is closest to the
+        landing's: HER's achieved goal) rather than at a uniformly drawn slot
     """
 
     def __init__(
@@ -148,11 +157,14 @@ class RelabelReplayBuffer(ReplayBuffer):
         relabeller: TossRelabeller | None = None,
         relabel_ratio: float = 0.5,
         free_only: bool = False,
+        achieved_ratio: float = 0.0,
     ) -> None:
         if relabeller is None:
             raise UsageError("RelabelReplayBuffer needs a relabeller (TossEnv.relabeller())")
         if not 0.0 <= float(relabel_ratio) <= 1.0:
             raise UsageError(f"relabel_ratio={relabel_ratio} must be in [0, 1]")
+        if not 0.0 <= float(achieved_ratio) <= 1.0:
+            raise UsageError(f"achieved_ratio={achieved_ratio} must be in [0, 1]")
         if optimize_memory_usage:
             raise UsageError("RelabelReplayBuffer keeps next observations: no memory optimising")
         if observation_space.shape != (6,):
@@ -173,6 +185,7 @@ class RelabelReplayBuffer(ReplayBuffer):
         self.landings = np.zeros((self.buffer_size, self.n_envs, len(LANDING_KEYS)), np.float32)
         self.slots = np.zeros((self.buffer_size, self.n_envs), np.int64)
         self.free_only = bool(free_only)
+        self.achieved_ratio = float(achieved_ratio)
         self.free = np.zeros((self.buffer_size, self.n_envs), bool)
 
     def add(
@@ -192,6 +205,16 @@ class RelabelReplayBuffer(ReplayBuffer):
         ]
         super().add(obs, next_obs, action, reward, done, infos)
 
+    def _achieved_slots(self, old: np.ndarray, dx_signed: np.ndarray) -> np.ndarray:
+        """For tosses aimed at slots ``old`` that landed ``dx_signed`` beyond them: a slot in
+        a random column, in the row nearest the landing along the plane."""
+        grid = self.relabeller.grid
+        plane = self.relabeller.plane.reshape(grid.rows, grid.cols)
+        landed = self.relabeller.plane[old] + dx_signed
+        cols = np.random.randint(0, grid.cols, size=len(old))  # noqa: NPY002
+        rows = np.abs(plane[:, cols] - landed).argmin(axis=0)
+        return rows * grid.cols + cols
+
     def _get_samples(
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
     ) -> ReplayBufferSamples:
@@ -209,10 +232,13 @@ class RelabelReplayBuffer(ReplayBuffer):
             old = self.slots[batch_inds[rows], env_indices[rows]]
             new = np.random.randint(0, self.relabeller.n_slots, size=len(rows))  # noqa: NPY002
             landings = self.landings[batch_inds[rows], env_indices[rows]].copy()
-            # TossRelabeller.moved, on the whole minibatch at once.
             plane = self.relabeller.plane
+            if self.achieved_ratio > 0.0:
+                achieved = np.random.random(len(rows)) < self.achieved_ratio  # noqa: NPY002
+                new[achieved] = self._achieved_slots(old[achieved], landings[achieved, 1])
+            # TossRelabeller.moved, on the whole minibatch at once.
             landings[:, 1] += plane[old] - plane[new]
-            rewards[rows] = [self.relabeller.reward(Landing(*map(float, x))) for x in landings]
+            rewards[rows] = self.relabeller.rewards(landings)
             obs[rows, -2:] = self.relabeller.codes[new]
             next_obs[rows, -2:] = self.relabeller.codes[new]
         dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])

@@ -12,6 +12,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from sb3_toss.errors import UsageError
 from sb3_toss.outcome import TossOutcome
 
@@ -273,3 +275,47 @@ def toss_reward(outcome: TossOutcome, cfg: RewardConfig = DEFAULT_REWARD) -> flo
     :param cfg: reward parameters (the paper's by default)
     """
     return reward_terms(outcome, cfg)["reward"]
+
+
+def main_rewards(
+    released: np.ndarray,
+    d_x: np.ndarray,
+    d_y: np.ndarray,
+    d_z: np.ndarray,
+    theta_roll: np.ndarray,
+    theta_yaw: np.ndarray,
+    cfg: RewardConfig = DEFAULT_REWARD,
+) -> np.ndarray:
+    """Eq. 2 for many landings at once, with no contacts (what relabelled tosses know): the
+    same numbers as :func:`reward_terms`, term by term and in the same order, in float64.
+
+    :param released: release success per landing
+    :param d_x: landing errors along the toss direction (m); signs are ignored
+    :param d_y: lateral landing errors (m); signs are ignored
+    :param d_z: landing heights (m)
+    :param theta_roll: roll rotations (deg); signs are ignored
+    :param theta_yaw: yaw rotations (deg); signs are ignored
+    :return: rewards, shape of the inputs
+    """
+    if cfg.mode != "main":
+        raise UsageError(f"main_rewards computes eq. 2, not the {cfg.mode!r} reward")
+    arrays = [np.asarray(v, dtype=np.float64) for v in (d_x, d_y, d_z, theta_roll, theta_yaw)]
+    if any(np.isnan(v).any() for v in arrays):
+        raise UsageError("a landing measurement is nan")
+    d_x, d_y, d_z, roll, yaw = arrays
+    d_x, d_y, roll, yaw = map(np.abs, (d_x, d_y, roll, yaw))
+
+    def angle(theta: np.ndarray, bar: float) -> np.ndarray:
+        return np.where(theta > bar, 0.0, (theta - bar) ** 2 / bar**2)
+
+    def distance(d: np.ndarray, low: float, high: float) -> np.ndarray:
+        return np.where(d <= low, 1.0, np.where(d <= high, (high - d) / (high - low), 0.0))
+
+    r_tr = np.where(np.asarray(released, dtype=bool), cfg.r_success, cfg.r_failure)
+    r_lr = angle(roll, cfg.theta_bar_roll) + angle(yaw, cfg.theta_bar_yaw)
+    r_lp = (
+        distance(d_x, cfg.d_x_l, cfg.d_x_h)
+        + distance(d_y, cfg.d_y_l, cfg.d_y_h)
+        + np.where(d_z < cfg.d_bar_z, -1.0, 0.0)
+    )
+    return r_tr + cfg.alpha * r_lr + cfg.beta * r_lp

@@ -9,6 +9,7 @@ from sb3_toss import BranchingDQN
 from sb3_toss.envs.relabel import LANDING_KEYS, Landing, RelabelReplayBuffer, TossRelabeller
 from sb3_toss.envs.robot import SWING_PLANE_OFFSET, plane_distance
 from sb3_toss.objects import get_object
+from sb3_toss.errors import UsageError
 from sb3_toss.reward import RewardConfig
 
 O1 = get_object("O1")
@@ -69,7 +70,7 @@ def test_env_relabels_its_own_toss_exactly():
         gym.make("sb3_toss/Toss-v0", reward_config=prior).unwrapped.relabeller()
 
 
-def _buffer(ratio: float, free_only: bool = False) -> RelabelReplayBuffer:
+def _buffer(ratio: float, free_only: bool = False, achieved: float = 0.0) -> RelabelReplayBuffer:
     obs_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
     return RelabelReplayBuffer(
         50,
@@ -80,6 +81,7 @@ def _buffer(ratio: float, free_only: bool = False) -> RelabelReplayBuffer:
         relabeller=TossRelabeller(O1, RewardConfig()),
         relabel_ratio=ratio,
         free_only=free_only,
+        achieved_ratio=achieved,
     )
 
 
@@ -190,3 +192,56 @@ def test_bdqn_learns_with_the_relabelling_buffer(tmp_path):
     np.testing.assert_array_equal(loaded.replay_buffer.landings, model.replay_buffer.landings)
     loaded.learn(40, reset_num_timesteps=False)
     env.close()
+
+
+def test_batch_rewards_equal_the_scalar_reward_at_every_breakpoint():
+    relabeller = TossRelabeller(O1, RewardConfig(alpha=0.5, beta=2.0))
+    # Each measurement at, just inside and just beyond its thresholds (and far away).
+    xs = [0.0, 0.03, 0.0300001, 0.09, 0.15, 0.1500001, -0.04, 1.0, math.inf]
+    ys = [0.0, 0.03, -0.045, 0.06, 0.0600001]
+    zs = [0.2999999, 0.30, 0.5]
+    angles = [0.0, 90.0, -90.0, 180.0, 180.0001, 360.0, 360.0001, math.inf]
+    rows = [
+        (released, x, y, z, a, b)
+        for released in (0.0, 1.0)
+        for x in xs
+        for y in ys
+        for z in zs
+        for a, b in zip(angles, reversed(angles), strict=True)
+    ]
+    scalar = [relabeller.reward(Landing(bool(r[0]), *r[1:])) for r in rows]
+    np.testing.assert_array_equal(relabeller.rewards(np.array(rows)), scalar)
+    # One by hand: released, 9 cm too far (r_x = 0.5), 4.5 cm aside (r_y = 0.5), on the
+    # shelf, rolled 180 and turned 90 deg: 1 + 0.5 * (0.25 + 0.25) + 2 * (0.5 + 0.5 + 0).
+    hand = relabeller.rewards(np.array([[1.0, 0.09, 0.045, 0.3, 180.0, 90.0]]))
+    assert hand[0] == pytest.approx(1 + 0.25 + 2.0)
+
+
+def test_achieved_relabelling_aims_at_the_row_where_the_box_landed():
+    np.random.seed(2)  # noqa: NPY002
+    buffer = _buffer(1.0, achieved=1.0)
+    landings = _fill(buffer)
+    relabeller = buffer.relabeller
+    batch = buffer.sample(256)
+    stored = {tuple(o[:4].round(6)): i for i, o in enumerate(buffer.observations.reshape(-1, 6))}
+    cols = set()
+    for o, reward in zip(batch.observations.numpy(), batch.rewards.numpy()[:, 0], strict=True):
+        pos, env = divmod(stored[tuple(o[:4].round(6))], 2)
+        landing = Landing(*buffer.landings[pos, env].astype(float))
+        old = relabeller.slot(buffer.slots[pos, env])
+        new = relabeller.slot(relabeller.slot_index(o[-2:]))
+        cols.add(new[1])
+        landed = relabeller.plane[relabeller.index(old)] + landing.dx_signed
+        # No row of the new slot's column is nearer the landing than the new slot's row.
+        column = [relabeller.plane[relabeller.index((r, new[1]))] for r in range(4)]
+        assert abs(column[new[0]] - landed) == pytest.approx(min(abs(c - landed) for c in column))
+        moved = relabeller.moved(landing, old, new)
+        if min(column) <= landed <= max(column):
+            assert abs(moved.dx_signed) < 0.07  # rows are about 0.13 m apart
+        assert reward == pytest.approx(relabeller.reward(moved), abs=1e-5)
+    assert len(cols) == 5 and len(landings) == 20
+
+
+def test_achieved_ratio_is_checked():
+    with pytest.raises(UsageError, match="achieved_ratio=1.5"):
+        _buffer(0.5, achieved=1.5)
