@@ -29,6 +29,7 @@ import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
 from sb3_toss.accuracy import slot_accuracy
 from sb3_toss.envs.ballistic import aimed_starts_spec
+from sb3_toss.envs.landing import LandingReplayBuffer
 from sb3_toss.envs.relabel import RelabelReplayBuffer
 
 CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
@@ -114,6 +115,14 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         },
         0.8,
     ),
+    "critic-physics-aimed128": (
+        {
+            **BALLISTIC,
+            **PER_FACTOR,
+            "policy_kwargs": {**BALLISTIC["policy_kwargs"], "candidates": 128},
+        },
+        0.8,
+    ),
     # ... or when acting only (sb3-toss train's default): training is critic-physics's.
     "critic-physics-aimed-act": (
         {**BALLISTIC, **PER_FACTOR},
@@ -141,6 +150,15 @@ VARIANTS: dict[str, tuple[dict, float]] = {
         0.8,
     ),
 }
+#: The landing critic: it predicts where the box lands and acts on the probability of landing
+#: in the slot, from aimed starts without coordinate ascent (spec and buffer added in train())
+LANDING = {
+    **BALLISTIC,
+    **PER_FACTOR,
+    "policy_kwargs": {**BALLISTIC["policy_kwargs"], "landing": {}, "sweeps": 0},
+}
+VARIANTS["landing"] = (LANDING, 0.0)
+VARIANTS["landing-joint"] = ({**BALLISTIC, "policy_kwargs": LANDING["policy_kwargs"]}, 0.0)
 #: Variants whose relabelling aims this share of the relabelled rows at the slot the box
 #: landed nearest (``RelabelReplayBuffer(achieved_ratio=...)``) rather than a random one
 ACHIEVED = {"critic-physics-achieved": 0.5, "critic-physics-achieved-all": 1.0}
@@ -183,12 +201,14 @@ def train(
                 "achieved_ratio": ACHIEVED.get(variant, 0.0),
             },
         }
-    if "-aimed" in variant:
+    if variant.startswith("landing"):
+        extra = {"replay_buffer_class": LandingReplayBuffer}
+    if "-aimed" in variant or variant.startswith("landing"):
         spec = aimed_starts_spec(env.unwrapped.obj, paper_state=args.setting == "paper")
         policy_kwargs = {
             **kwargs["policy_kwargs"],
             "search_starts": spec,
-            "starts_in_training": not variant.endswith("-act"),
+            "starts_in_training": not variant.endswith("-act"),  # landing: aimed in training
         }
         kwargs = {**kwargs, "policy_kwargs": policy_kwargs}
     model = BranchingDQN("MlpPolicy", env, seed=seed, device="cpu", **kwargs, **extra)

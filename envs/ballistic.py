@@ -162,6 +162,12 @@ class TossFeatures(nn.Module):
         out = th.stack(columns, dim=-1).to(th.float32)
         return (out - self.centre) / self.scale if self.scaled else out
 
+    def landing_prior(self, features: th.Tensor) -> th.Tensor:
+        """The ballistic landing along the plane (m) from this module's output: what a
+        landing critic predicts the rest position beyond (residual physics)."""
+        land = features[..., 0]
+        return land * self.scale[0] + self.centre[0] if self.scaled else land
+
 
 class AimedStarts(nn.Module):
     """Search starts for the critic aimed at the observed target: from a fixed pool of random

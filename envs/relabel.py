@@ -119,7 +119,6 @@ class TossRelabeller:
         )
         return float(reward_terms(outcome, self.reward_config)["reward"])
 
-
     def rewards(self, landings: np.ndarray) -> np.ndarray:
         """:meth:`reward` of many landings at once: rows of :data:`LANDING_KEYS`."""
         columns = np.asarray(landings, dtype=np.float64).T

@@ -16,8 +16,8 @@ from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpat
 from sb3_toss.reward import RewardConfig, reward_terms
 
 from .relabel import TossRelabeller
-from .robot import GraspState
-from .scene import Grid, World
+from .robot import GraspState, plane_distance
+from .scene import ARM_BASE_XY, Grid, World
 from .toss import execute_toss
 
 # Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
@@ -287,6 +287,10 @@ class TossEnv(gym.Env):
         # SB3's Monitor and EvalCallback log this as rollout/ and eval/success_rate.
         info["is_success"] = bool(outcome.in_slot)
         info.update(
+            # Where the box came to rest along the swing plane, whatever slot was aimed at
+            # (the landing head's target: joint 1 only turns the plane).
+            landing_s=plane_distance(self.world.grid.slot_center(*self._slot), ARM_BASE_XY)
+            + outcome.dx_signed,
             cpattern=self._pattern.name,
             slot=self._slot,
             grasp_horizontal=self._grasp.horizontal,

@@ -45,7 +45,7 @@ _UNREADABLE = (
 )  # fmt: skip
 _POLICY_KWARGS = (
     "net_arch", "dueling", "head", "candidates", "sweeps", "n_critics", "anchors", "action_features",
-    "act_candidates", "act_sweeps", "search_starts", "starts_in_training",
+    "act_candidates", "act_sweeps", "search_starts", "starts_in_training", "landing",
 )  # fmt: skip
 
 
@@ -122,12 +122,18 @@ def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu"
             f"{path}: policy settings {kwargs!r} are not BranchingDQN's "
             "(load it with --trust-model if you trust the file)"
         )
+    buffer = {}
+    if kwargs.get("landing") is not None:  # its one buffer, known by name: nothing unpickled
+        from sb3_toss.envs.landing import LandingReplayBuffer
+
+        buffer = {"replay_buffer_class": LandingReplayBuffer}
     model = BranchingDQN(
         "MlpPolicy",
         None,
         policy_kwargs=kwargs,
         device=device,
         _init_setup_model=False,
+        **buffer,
         **{k: data[k] for k in _SETTINGS if k in data},
     )
     model.observation_space, model.action_space, model.n_envs = observation_space, action_space, 1

@@ -47,10 +47,14 @@ PAPER_LEARNER: dict[str, Any] = {
     "exploration_fraction": 1.0,
     "action_features": None,
     "aimed_search": False,
+    "aimed_training": False,
 }
 
 
 DEFAULT_RELABEL_RATIO = 0.8
+#: ``TrainConfig.head``: the policy's heads, and ``"landing"``: the critic that learns where
+#: the box lands (``policy_kwargs={"head": "critic", "landing": {...}}``)
+TRAIN_HEADS = ("branching", "sequential", "critic", "landing")
 
 #: TrainConfig fields that are BranchingDQN arguments of the same name, passed through as
 #: they are (``TrainConfig.algo_kwargs``); their defaults are checked against BranchingDQN's
@@ -66,13 +70,14 @@ ALGO_FIELDS = (
 _INTS = (
     "episodes", "episode_length", "n_envs", "seed", "batch_size", "buffer_size",
     "learning_starts", "target_update_interval", "gradient_steps", "checkpoint_every",
+    "search_candidates",
 )  # fmt: skip
 _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
     "exploration_fraction", "local_noise",
 )  # fmt: skip
 _STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
-_BOOLS = ("paper_state", "dueling", "aimed_search")
+_BOOLS = ("paper_state", "dueling", "aimed_search", "aimed_training")
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
 # room to spare; a buffer that would take more than half the machine's memory is refused.
 _BYTES_PER_TRANSITION = 256
@@ -181,8 +186,11 @@ class TrainConfig:
         command that uses the model), the critic's search starts from actions whose
         ballistic landing is at the target and whose tool arrives upright
         (:class:`~sb3_toss.envs.ballistic.AimedStarts`) instead of fixed random ones
-        (default); training's search is unchanged. The critic head only; the other heads
-        ignore it
+        (default). The critic head only; the other heads ignore it
+    :param aimed_training: the same aimed starts for training's search too (exploration's
+        greedy factors and the greedy action); needs ``aimed_search``
+    :param search_candidates: starts of the critic's search (``candidates`` of
+        :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -216,6 +224,8 @@ class TrainConfig:
     local_noise: float = 0.0
     action_features: str | None = "toss-ballistic"
     aimed_search: bool = True
+    aimed_training: bool = False
+    search_candidates: int = 2048
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -238,10 +248,17 @@ class TrainConfig:
                 )
         if self.arm not in ("hand", "full"):  # the settings of World(arm=...)
             raise UsageError(f"arm={self.arm!r}: expected 'hand' or 'full'")
-        from sb3_toss.bdqn.policies import HEADS
-
-        if self.head not in HEADS:
-            raise UsageError(f"head={self.head!r}: expected one of {', '.join(map(repr, HEADS))}")
+        if self.head not in TRAIN_HEADS:
+            raise UsageError(
+                f"head={self.head!r}: expected one of {', '.join(map(repr, TRAIN_HEADS))}"
+            )
+        if self.head == "landing" and not self.aimed_search:
+            raise UsageError("head='landing' needs aimed_search=True (its search reads the target)")
+        if self.head == "landing" and self.relabel_ratio:
+            raise UsageError(
+                f"relabel_ratio={self.relabel_ratio} does not apply to head='landing': it learns "
+                "landings, which are the same whatever slot was aimed at"
+            )
         if self.head != "branching" and self.dueling:
             raise UsageError("dueling=True needs head='branching'")
         if self.action_features is not None:
@@ -252,6 +269,8 @@ class TrainConfig:
                     f"action_features={self.action_features!r}: expected one of "
                     f"{', '.join(map(repr, ACTION_FEATURES))} or null"
                 )
+        if self.aimed_training and not self.aimed_search:
+            raise UsageError("aimed_training=True needs aimed_search=True")
         if self.local_noise < 0.0:
             raise UsageError(f"local_noise={self.local_noise} must be at least 0")
         ratio = self.relabel_ratio
@@ -275,6 +294,7 @@ class TrainConfig:
             "batch_size",
             "buffer_size",
             "gradient_steps",
+            "search_candidates",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -320,7 +340,7 @@ class TrainConfig:
         """The share of main-stage minibatches relabelled (``relabel_ratio`` resolved)."""
         if self.relabel_ratio is not None:
             return float(self.relabel_ratio)
-        return 0.0 if self.paper_state else DEFAULT_RELABEL_RATIO
+        return 0.0 if self.paper_state or self.head == "landing" else DEFAULT_RELABEL_RATIO
 
     @property
     def n_prior_episodes(self) -> int:
@@ -413,11 +433,41 @@ def make_vec_env(config: TrainConfig, stage: str, seed_offset: int = 0):
     )
 
 
+def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
+    """The ``policy_kwargs`` of ``config``'s model for box ``obj``."""
+    critic = config.head in ("critic", "landing")
+    kwargs: dict[str, Any] = {
+        "net_arch": list(config.net_arch),
+        "dueling": config.dueling,
+        "head": "critic" if critic else config.head,
+    }
+    if not critic:  # the other heads read the bins only
+        return kwargs
+    if config.action_features:
+        kwargs["action_features"] = config.action_features
+    if config.aimed_search:
+        from sb3_toss.envs.ballistic import aimed_starts_spec
+
+        kwargs["search_starts"] = aimed_starts_spec(obj, paper_state=config.paper_state)
+        kwargs["starts_in_training"] = config.aimed_training or config.head == "landing"
+    kwargs["candidates"] = config.search_candidates
+    if config.head == "landing":
+        # Aimed starts without coordinate ascent: the ascent finds where the landing model
+        # is wrong rather than better tosses (benchmarks/landing_head.py).
+        kwargs.update(landing={}, sweeps=0)
+    return kwargs
+
+
 def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, stage: str = "main"):
     from sb3_toss.bdqn import BranchingDQN
 
     buffer: dict[str, Any] = {}
-    if config.relabel > 0 and stage == "main":
+    landing = config.head == "landing"
+    if landing:
+        from sb3_toss.envs.landing import LandingReplayBuffer
+
+        buffer = {"replay_buffer_class": LandingReplayBuffer}
+    elif config.relabel > 0 and stage == "main":
         from sb3_toss.envs.relabel import RelabelReplayBuffer
 
         relabeller = env.env_method("relabeller", indices=[0])[0]
@@ -434,30 +484,13 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         if config.size_mm is not None
         else get_object(config.object_name)
     )
-    from sb3_toss.envs.ballistic import aimed_starts_spec
-
     model = BranchingDQN(
         "MlpPolicy",
         env,
         **config.algo_kwargs(),
         # The same gradient steps per toss whatever the number of parallel simulators.
         gradient_steps=config.gradient_steps * config.n_envs,
-        policy_kwargs={
-            "net_arch": list(config.net_arch),
-            "dueling": config.dueling,
-            "head": config.head,
-            # The critic alone takes action features; the other heads read the bins only.
-            **(
-                {"action_features": config.action_features}
-                if config.head == "critic" and config.action_features
-                else {}
-            ),
-            **(
-                {"search_starts": aimed_starts_spec(obj, paper_state=config.paper_state)}
-                if config.head == "critic" and config.aimed_search
-                else {}
-            ),
-        },
+        policy_kwargs=policy_kwargs(config, obj),
         tensorboard_log=tensorboard_log,
         seed=config.seed,
         device="cpu",

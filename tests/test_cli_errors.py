@@ -91,6 +91,8 @@ CASES = [
     ("train --set action_features=gravity", "action_features='gravity'"),
     ("train --set aimed_search=1", "aimed_search=1"),
     ("train --set local_noise=-2", "local_noise=-2"),
+    ("train --set search_candidates=0", "search_candidates=0"),
+    ("train --set aimed_search=false --set aimed_training=true", "aimed_training=True"),
     ("train --eval-freq -1", "--eval-freq -1"),
     ("train --save-freq -1", "--save-freq -1"),
     ("train --tensorboard-log afile/tb", "afile"),

@@ -9,6 +9,7 @@ import torch as th
 
 from sb3_toss import BranchingDQN
 from sb3_toss.envs.ballistic import aimed_starts_spec
+from sb3_toss.envs.landing import LandingReplayBuffer
 from sb3_toss.envs.toss_env import TossEnv
 from sb3_toss.objects import get_object
 
@@ -23,6 +24,14 @@ HEADS = {
         "action_features": "toss-ballistic",
         "search_starts": aimed_starts_spec(get_object("O1"), pool=4096),
     },
+    "landing": {
+        "head": "critic",
+        "action_features": "toss-ballistic",
+        "search_starts": aimed_starts_spec(get_object("O1"), pool=4096),
+        "candidates": 256,
+        "sweeps": 0,
+        "landing": {},
+    },
 }
 
 
@@ -34,7 +43,10 @@ def models(tmp_path_factory):
     out = {}
     gen = th.Generator().manual_seed(0)
     for name, kwargs in HEADS.items():
-        model = BranchingDQN("MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0)
+        buffer = {"replay_buffer_class": LandingReplayBuffer} if "landing" in kwargs else {}
+        model = BranchingDQN(
+            "MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0, **buffer
+        )
         with th.no_grad():
             for p in model.policy.parameters():
                 p.normal_(0.0, 0.1, generator=gen)
@@ -48,6 +60,12 @@ def reference(model, obs):
     with th.no_grad():
         q = model.q_net.q_values_flat(th.as_tensor(obs)).numpy()
     return actions, q
+
+
+def scale(q):
+    """Values of order 1 are compared to 1e-5; a landing critic's probabilities, which can be
+    far smaller, to 1e-5 of their largest."""
+    return min(float(np.abs(q).max()), 1.0)
 
 
 def observations(n):
@@ -66,14 +84,15 @@ def test_torchscript_acts_like_the_model(models, head, tmp_path, run_cli):
         with th.no_grad():
             got_actions, got_q = exported(th.as_tensor(obs))
         np.testing.assert_array_equal(got_actions.numpy(), actions)
-        np.testing.assert_allclose(got_q.numpy(), q, atol=1e-5, rtol=0)
-    assert np.ptp(q) > 1e-3  # the comparison can tell values apart
+        np.testing.assert_allclose(got_q.numpy(), q, atol=1e-5 * scale(q), rtol=0)
+    assert np.ptp(q) > 1e-3 * scale(q)  # the comparison can tell values apart
 
 
 @pytest.mark.parametrize(
     "head",
     ["branching", "dueling", pytest.param("sequential", marks=pytest.mark.slow),
-     pytest.param("critic", marks=pytest.mark.slow)],
+     pytest.param("critic", marks=pytest.mark.slow),
+     pytest.param("landing", marks=pytest.mark.slow)],
 )  # fmt: skip
 def test_onnx_acts_like_the_model(models, head, tmp_path):
     import onnxruntime as ort
@@ -87,7 +106,7 @@ def test_onnx_acts_like_the_model(models, head, tmp_path):
         actions, q = reference(models[head], obs)
         got_actions, got_q = session.run(None, {"obs": obs})
         np.testing.assert_array_equal(got_actions, actions)
-        np.testing.assert_allclose(got_q, q, atol=1e-5, rtol=0)
+        np.testing.assert_allclose(got_q, q, atol=1e-5 * scale(q), rtol=0)
 
 
 def test_export_refuses_a_wrong_suffix(models, tmp_path, run_cli):

@@ -213,6 +213,15 @@ class BranchingDQN(DQN):
         if _init_setup_model:
             self._setup_model()
 
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # Up front rather than at the first gradient step, hundreds of tosses in.
+        if self.q_net.landing is not None and not hasattr(self.replay_buffer, "landings"):
+            raise UsageError(
+                "a landing critic needs a replay buffer whose samples carry the landings "
+                "(replay_buffer_class=sb3_toss.envs.landing.LandingReplayBuffer)"
+            )
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)
         self.policy.set_training_mode(True)
@@ -221,7 +230,7 @@ class BranchingDQN(DQN):
         branch_loss = {
             "branching": self._branching_loss,
             "sequential": self._sequential_loss,
-            "critic": self._critic_loss,
+            "critic": self._critic_loss if self.q_net.landing is None else self._landing_loss,
         }[self.q_net.head]
         # Walking the module tree for parameters() costs ~0.1 ms, so do it once per call,
         # not once per gradient step.
@@ -333,6 +342,36 @@ class BranchingDQN(DQN):
         # Every critic learns the same target on its own; their minimum is what acts.
         current = q_net.critic_values(data.observations, indices, each=True)
         return F.smooth_l1_loss(current, target_q_values.expand_as(current))
+
+    def _landing_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
+        """Negative log-likelihood of the tosses' landings under a landing critic: release and
+        staying on the shelf (cross-entropy), the rest position along and across the plane
+        (Gaussian, for boxes that stayed on the shelf) and resting upright in the slot (for
+        boxes that came to rest within the window of its centre). No TD target: a toss's
+        landing is all its value depends on."""
+        landings = getattr(data, "landings", None)
+        if landings is None:
+            raise UsageError(
+                "a landing critic needs a replay buffer whose samples carry the landings "
+                "(replay_buffer_class=sb3_toss.envs.landing.LandingReplayBuffer)"
+            )
+        q_net = self.q_net
+        indices = data.actions.long() - q_net.action_start
+        out, prior = q_net.landing_outputs(data.observations, indices)
+        released, on_shelf, landing_s, dx, dy, in_slot = landings.unbind(dim=1)
+        wx, wy = q_net.landing_window
+        near = on_shelf * (dx.abs() < wx) * (dy.abs() < wy)
+        bce = F.binary_cross_entropy_with_logits
+        loss = bce(out[:, 0], released) + bce(out[:, 1], on_shelf, weight=released)
+        shelf = on_shelf.sum().clamp(min=1.0)
+        for k, error in ((2, landing_s - prior), (4, dy)):
+            log_var = out[:, k + 1].clamp(-12.0, 4.0)
+            nll = 0.5 * (log_var + (error - out[:, k]) ** 2 / log_var.exp())
+            loss = loss + (nll * on_shelf).sum() / shelf
+        # Upright in the slot is learned from the boxes that came to rest near its centre
+        # only, weighted as a full minibatch of them.
+        loss = loss + bce(out[:, 6], in_slot, weight=near) * len(near) / near.sum().clamp(min=1.0)
+        return loss
 
     def predict(
         self,

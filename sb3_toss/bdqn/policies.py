@@ -45,6 +45,23 @@ def register_action_features(name: str, entry_point: str) -> None:
 #: as ``module(features, k)`` -> 0-based bins ``(batch, k, n_branches)``
 SEARCH_STARTS: dict[str, str] = {"toss-aimed": "sb3_toss.envs.ballistic:AimedStarts"}
 
+#: What a landing critic's minibatches carry about each toss (``samples.landings``, in this
+#: order): released (0/1), stayed on the shelf (0/1), where the box came to rest along the
+#: swing plane (m), its signed errors along and across the plane from the aimed slot (m),
+#: and whether it rests upright in that slot (0/1)
+LANDING_FIELDS = ("released", "on_shelf", "landing_s", "dx", "dy", "in_slot")
+#: Outputs of a landing critic per action: logits of release and of staying on the shelf;
+#: mean and log-variance of the rest position along the plane (beyond the action features'
+#: ``landing_prior``, if they have one) and across it; logit of resting upright in the slot
+#: when the box comes to rest within the window of its centre
+LANDING_OUTPUTS = 7
+_LOG_VAR = (-12.0, 4.0)
+
+
+def _normal_cdf(x: th.Tensor) -> th.Tensor:
+    # Through erf rather than torch.special.ndtr: ONNX exports erf.
+    return 0.5 * (1.0 + th.erf(x * 0.7071067811865476))
+
 
 def _build(registry: dict[str, str], name: Any, what: str, **kwargs: Any) -> nn.Module:
     """The module registered as ``name`` in ``registry``, built with ``kwargs``."""
@@ -110,6 +127,34 @@ def dueling_aggregate(
     return value + advantages - means[:, branch_index]
 
 
+def _check_landing(
+    landing: Any, head: str, search_starts: Any, n_critics: int, anchors: int
+) -> tuple[float, float]:
+    """The window of a ``landing`` spec (``(0, 0)`` without one), or a clear error."""
+    if landing is None:
+        return 0.0, 0.0
+    if not isinstance(landing, dict) or not set(landing) <= {"window"}:
+        raise UsageError(f"landing={landing!r}: expected {{'window': [along, across]}}")
+    if head != "critic" or search_starts is None or int(n_critics) != 1 or int(anchors):
+        raise UsageError(
+            f"landing={landing!r} needs head='critic' with search_starts (they read the "
+            "target), one critic and no anchors"
+        )
+    window = landing.get("window", DEFAULT_LANDING_WINDOW)
+    if (
+        not isinstance(window, (list, tuple))
+        or len(window) != 2
+        or not all(isinstance(w, (int, float)) and w > 0 for w in window)
+    ):
+        raise UsageError(f"landing window={window!r}: expected two positive distances in m")
+    return float(window[0]), float(window[1])
+
+
+#: Landing errors (m) along and across the plane within which a landing critic counts a box
+#: as at its slot (a slot's clearance around the box, about; ``benchmarks/landing_head.py``)
+DEFAULT_LANDING_WINDOW = (0.04, 0.03)
+
+
 class BranchingQNetwork(BasePolicy):
     """
     Action-branching Q-network: a shared torso and one linear head per action factor.
@@ -167,6 +212,13 @@ class BranchingQNetwork(BasePolicy):
         name of :data:`ACTION_FEATURES`, for instance ``"toss-ballistic"``: where
         ``Toss-v0``'s swing would land the box in flight without bounce), so that it learns
         what the features leave out rather than the whole of it
+    :param landing: the critic predicts where the box lands instead of the reward
+        (``{"window": [along, across]}``, default :data:`DEFAULT_LANDING_WINDOW`): its value is
+        the probability that the toss lands the box upright in the observed target slot
+        (:meth:`success`), trained on the tosses' landings (:data:`LANDING_FIELDS`, from a
+        replay buffer whose samples carry them, such as
+        :class:`~sb3_toss.envs.landing.LandingReplayBuffer`). Needs ``search_starts``, which
+        read the target's distance from the observation
     """
 
     action_space: spaces.MultiDiscrete
@@ -193,8 +245,10 @@ class BranchingQNetwork(BasePolicy):
         act_sweeps: int | None = None,
         search_starts: dict[str, Any] | None = None,
         starts_in_training: bool = False,
+        landing: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        window = _check_landing(landing, head, search_starts, n_critics, anchors)
         if search_starts is not None and head != "critic":
             raise UsageError(f"search_starts={search_starts!r} needs head='critic'")
         if (act_candidates is not None and int(act_candidates) < 1) or (
@@ -249,6 +303,8 @@ class BranchingQNetwork(BasePolicy):
         self.search_starts = dict(search_starts) if search_starts is not None else None
         self.starts_module = make_search_starts(search_starts) if search_starts else None
         self.starts_in_training = bool(starts_in_training)
+        self.landing = dict(landing) if landing is not None else None
+        self.landing_window = window
         features = make_action_features(action_features) if action_features else None
         self.features_module = features
 
@@ -268,7 +324,7 @@ class BranchingQNetwork(BasePolicy):
         last_dim = net_arch[-1] if len(net_arch) > 0 else torso_in
         self.latent_dim = last_dim
         if head == "critic":
-            self.heads = nn.Linear(last_dim, 1)
+            self.heads = nn.Linear(last_dim, LANDING_OUTPUTS if landing is not None else 1)
             # More critics, each with its own torso: the search maximises their minimum.
             self.more_critics = nn.ModuleList(
                 nn.Sequential(*create_mlp(torso_in, 1, net_arch, activation_fn))
@@ -398,15 +454,62 @@ class BranchingQNetwork(BasePolicy):
     def _critic(self, features: th.Tensor, indices: th.Tensor, each: bool = False) -> th.Tensor:
         """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
         the minimum over the critics (``each``: every critic's, (batch, k, n_critics))."""
-        code = 2.0 * indices.to(features.dtype) / (self.nvec - 1).clamp(min=1) - 1.0
-        if self.features_module is not None:
-            code = th.cat([code, self.features_module(indices).to(features.dtype)], dim=-1)
+        code, prior = self._action_code(indices, features.dtype)
         rows = features.unsqueeze(1).expand(-1, indices.shape[1], -1)
         x = th.cat([rows, code], dim=2)
         q = self.heads(self.torso(x))
+        if self.landing is not None:
+            target = self.starts_module.target_distance(features).unsqueeze(1)
+            success = self.success(q, target, prior)
+            return success.unsqueeze(-1) if each else success
         if self.n_critics > 1:
             q = th.cat([q, *(critic(x) for critic in self.more_critics)], dim=2)
         return q if each else q.min(dim=2).values
+
+    def _action_code(self, indices: th.Tensor, dtype: th.dtype) -> tuple[th.Tensor, th.Tensor]:
+        """The critic's action input (bins scaled to [-1, 1], then the action features) and
+        the features' own guess of the rest position along the plane (0 without one)."""
+        code = 2.0 * indices.to(dtype) / (self.nvec - 1).clamp(min=1) - 1.0
+        prior = code.new_zeros(code.shape[:-1])
+        if self.features_module is not None:
+            features = self.features_module(indices).to(dtype)
+            code = th.cat([code, features], dim=-1)
+            if self.landing is not None and hasattr(self.features_module, "landing_prior"):
+                prior = self.features_module.landing_prior(features)
+        return code, prior
+
+    def landing_outputs(self, obs: PyTorchObs, indices: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        A landing critic's raw outputs (:data:`LANDING_OUTPUTS`) for given actions.
+
+        :param obs: Observation
+        :param indices: 0-based bins, shape ``(batch, n_branches)``
+        :return: outputs ``(batch, 7)`` and the features' landing prior ``(batch,)``
+        """
+        features = self.extract_features(obs, self.features_extractor)
+        code, prior = self._action_code(indices, features.dtype)
+        return self.heads(self.torso(th.cat([features, code], dim=1))), prior
+
+    def success(self, out: th.Tensor, target: th.Tensor, prior: th.Tensor) -> th.Tensor:
+        """
+        A landing critic's value: the probability that the box is released, stays on the
+        shelf, comes to rest within ``window`` of the target along and across the plane (the
+        two errors Gaussian and independent) and rests upright in the slot there.
+
+        :param out: raw outputs, shape ``(..., 7)``
+        :param target: the target's distance along the plane (m), broadcastable to ``out[..., 0]``
+        :param prior: the landing prior (m), shape of ``out[..., 0]``
+        """
+        wx, wy = self.landing_window
+        mu_s = prior + out[..., 2]
+        sd_s = th.exp(0.5 * out[..., 3].clamp(*_LOG_VAR))
+        mu_y = out[..., 4]
+        sd_y = th.exp(0.5 * out[..., 5].clamp(*_LOG_VAR))
+        p_s = _normal_cdf((target + wx - mu_s) / sd_s) - _normal_cdf((target - wx - mu_s) / sd_s)
+        p_y = _normal_cdf((wy - mu_y) / sd_y) - _normal_cdf((-wy - mu_y) / sd_y)
+        return (
+            th.sigmoid(out[..., 0]) * th.sigmoid(out[..., 1]) * p_s * p_y * th.sigmoid(out[..., 6])
+        )
 
     def _search(
         self,
@@ -598,6 +701,7 @@ class BranchingDQNPolicy(DQNPolicy):
     :param act_sweeps: Search sweeps when acting deterministically
     :param search_starts: Search starts from the observation, see :class:`BranchingQNetwork`
     :param starts_in_training: ``search_starts`` in training's search too
+    :param landing: a landing critic, see :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -628,8 +732,10 @@ class BranchingDQNPolicy(DQNPolicy):
         act_sweeps: int | None = None,
         search_starts: dict[str, Any] | None = None,
         starts_in_training: bool = False,
+        landing: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
+        _check_landing(landing, head, search_starts, n_critics, anchors)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
         self.branch_args = {
             "dueling": dueling,
@@ -645,6 +751,7 @@ class BranchingDQNPolicy(DQNPolicy):
             "act_sweeps": act_sweeps,
             "search_starts": search_starts,
             "starts_in_training": starts_in_training,
+            "landing": landing,
         }
         super().__init__(
             observation_space,

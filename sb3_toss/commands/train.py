@@ -50,10 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--head",
-        choices=("branching", "sequential", "critic"),
+        choices=("branching", "sequential", "critic", "landing"),
         default=None,
-        help="Q-heads: the action-in critic (default), sequential heads or the paper's "
-        "branching heads",
+        help="Q-heads: the landing critic (where the box lands), the action-in critic of the "
+        "reward, sequential heads or the paper's branching heads",
     )
     p.add_argument(
         "--paper-learner",

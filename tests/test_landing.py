@@ -1,0 +1,205 @@
+"""The landing critic: its success probability by hand, the landing buffer, the env's
+landing distance, training, save/load in a fresh process, and its errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
+from sb3_toss import BranchingDQN
+from sb3_toss.bdqn import LANDING_FIELDS
+from sb3_toss.envs.ballistic import aimed_starts_spec
+from sb3_toss.envs.landing import LandingReplayBuffer, landing_row
+from sb3_toss.envs.robot import plane_distance
+from sb3_toss.envs.scene import ARM_BASE_XY
+from sb3_toss.errors import UsageError
+from sb3_toss.models import load_toss_model
+from sb3_toss.objects import get_object
+
+NVEC = [28, 22, 16, 21, 15, 18]
+
+
+def landing_kwargs(pool: int = 4096, **more) -> dict:
+    return {
+        "head": "critic",
+        "action_features": "toss-ballistic",
+        "search_starts": aimed_starts_spec(get_object("O1"), pool=pool),
+        "starts_in_training": True,
+        "candidates": 64,
+        "sweeps": 0,
+        "landing": {},
+        **more,
+    }
+
+
+def phi(x: float) -> float:
+    return 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+
+
+def test_success_probability_by_hand():
+    env = gym.make("sb3_toss/Toss-v0")
+    model = BranchingDQN(
+        "MlpPolicy",
+        env,
+        device="cpu",
+        replay_buffer_class=LandingReplayBuffer,
+        policy_kwargs=landing_kwargs(),
+    )
+    q_net = model.q_net
+    assert q_net.landing_window == (0.04, 0.03)
+    sure = 30.0  # sigmoid(30) = 1 - 9e-14
+    # Rest position predicted at the target (prior 0.40 + residual 0.05) with the window as
+    # its standard deviation, across the plane centred with the window as deviation too.
+    out = th.tensor([sure, sure, 0.05, 2 * math.log(0.04), 0.0, 2 * math.log(0.03), sure])
+    p = q_net.success(out, th.tensor(0.45), th.tensor(0.40))
+    assert float(p) == pytest.approx((phi(1) - phi(-1)) ** 2, abs=1e-6)  # 0.6827^2 = 0.4661
+    # One window too far along the plane: Phi(0) - Phi(-2) along it.
+    p = q_net.success(out, th.tensor(0.41), th.tensor(0.40))
+    assert float(p) == pytest.approx((phi(0) - phi(-2)) * (phi(1) - phi(-1)), abs=1e-6)
+    # Each logit multiplies in its probability: even odds of release halve the value.
+    half = out.clone()
+    half[0] = 0.0
+    assert float(q_net.success(half, th.tensor(0.45), th.tensor(0.40))) == pytest.approx(
+        0.5 * (phi(1) - phi(-1)) ** 2, abs=1e-6
+    )
+    env.close()
+
+
+def test_env_reports_where_the_box_came_to_rest_along_the_plane():
+    env = gym.make("sb3_toss/Toss-v0", cpattern="C1F1M0")
+    env.reset(seed=3)
+    slot = env.unwrapped._slot
+    info = env.step(env.action_space.sample())[4]
+    centre = env.unwrapped.world.grid.slot_center(*slot)
+    assert info["landing_s"] == pytest.approx(
+        plane_distance(centre, ARM_BASE_XY) + info["dx_signed"], abs=1e-12
+    )
+    row = landing_row(info)
+    assert len(row) == len(LANDING_FIELDS)
+    assert row[0] == float(info["released"]) and row[5] == float(info["in_slot"])
+    env.close()
+
+
+def test_landing_row_by_hand():
+    info = {
+        "released": True,
+        "d_z": 0.30,
+        "landing_s": 0.5,
+        "dx_signed": 0.02,
+        "dy_signed": -0.01,
+        "in_slot": True,
+    }
+    assert landing_row(info) == [1.0, 1.0, 0.5, 0.02, -0.01, 1.0]
+    # Ended 2 cm below the shelf's top: fell off. Not released: neither.
+    assert landing_row({**info, "d_z": 0.28})[:2] == [1.0, 0.0]
+    assert landing_row({**info, "released": False})[:2] == [0.0, 0.0]
+
+
+def test_buffer_samples_each_toss_with_its_own_landing():
+    np.random.seed(0)  # noqa: NPY002  (the buffer samples with NumPy's global generator)
+    buffer = LandingReplayBuffer(
+        40, spaces.Box(-1.0, 1.0, (4,), np.float32), spaces.MultiDiscrete(NVEC), "cpu", n_envs=2
+    )
+    for i in range(30):
+        obs = np.full((2, 4), i, np.float32) + np.array([[0.0], [0.5]], np.float32)
+        infos = [
+            {
+                "released": True,
+                "d_z": 0.3,
+                "landing_s": float(o[0]),
+                "dx_signed": 0.0,
+                "dy_signed": 0.0,
+                "in_slot": bool(i % 2),
+            }
+            for o in obs
+        ]
+        buffer.add(obs, obs, np.zeros((2, 6)), np.zeros(2), np.zeros(2), infos)
+    batch = buffer.sample(64)
+    # Every sampled landing is the one stored with the sampled observation.
+    np.testing.assert_array_equal(batch.landings[:, 2].numpy(), batch.observations[:, 0].numpy())
+    np.testing.assert_array_equal(
+        batch.landings[:, 5].numpy(), np.floor(batch.observations[:, 0].numpy()) % 2
+    )
+    with pytest.raises(UsageError, match="missing"):
+        buffer.add(obs, obs, np.zeros((2, 6)), np.zeros(2), np.zeros(2), [{}, {}])
+
+
+def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_path):
+    env = gym.make("sb3_toss/Toss-v0")
+    model = BranchingDQN(
+        "MlpPolicy",
+        env,
+        seed=0,
+        device="cpu",
+        learning_starts=32,
+        gamma=0.0,
+        replay_buffer_class=LandingReplayBuffer,
+        policy_kwargs=landing_kwargs(),
+    )
+    before = [p.detach().clone() for p in model.policy.q_net.parameters()]
+    model.learn(80)
+    assert model._n_updates > 0
+    assert any(
+        not th.equal(a, b) for a, b in zip(before, model.policy.q_net.parameters(), strict=True)
+    )
+    obs = np.random.default_rng(0).uniform(-1, 1, (7, 6)).astype(np.float32)
+    acted, _ = model.predict(obs, deterministic=True)
+    # Without sweeps the greedy action is one of the observation's aimed starts.
+    starts = model.q_net.starts_module(th.as_tensor(obs), 64).numpy()
+    assert all((starts[i] == acted[i]).all(axis=1).any() for i in range(len(obs)))
+    model.save(tmp_path / "landing.zip")
+    np.save(tmp_path / "obs.npy", obs)
+    assert load_toss_model(tmp_path / "landing.zip").q_net.landing == {}
+    code = textwrap.dedent(
+        f"""
+        import json, numpy as np
+        from sb3_toss.models import load_toss_model
+        model = load_toss_model({str(tmp_path / "landing.zip")!r})
+        actions, _ = model.predict(np.load({str(tmp_path / "obs.npy")!r}), deterministic=True)
+        print(json.dumps(actions.tolist()))
+        """
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert result.returncode == 0, result.stderr
+    np.testing.assert_array_equal(json.loads(result.stdout.strip().splitlines()[-1]), acted)
+    env.close()
+
+
+def test_landing_critic_refuses_what_it_cannot_use():
+    env = gym.make("sb3_toss/Toss-v0")
+    with pytest.raises(UsageError, match="LandingReplayBuffer"):
+        BranchingDQN("MlpPolicy", env, device="cpu", policy_kwargs=landing_kwargs())
+    for bad, message in [
+        ({"search_starts": None}, "needs head='critic' with search_starts"),
+        ({"n_critics": 2}, "one critic"),
+        ({"landing": {"window": [0.04]}}, "window=\\[0.04\\]"),
+        ({"landing": {"width": 1}}, "expected {'window'"),
+        ({"landing": {"window": [0.04, -0.1]}}, "two positive distances"),
+    ]:
+        with pytest.raises(UsageError, match=message):
+            BranchingDQN(
+                "MlpPolicy",
+                env,
+                device="cpu",
+                replay_buffer_class=LandingReplayBuffer,
+                policy_kwargs=landing_kwargs(**bad),
+            )
+    env.close()
