@@ -8,8 +8,8 @@ from gymnasium import spaces
 from sb3_toss import BranchingDQN
 from sb3_toss.envs.relabel import LANDING_KEYS, Landing, RelabelReplayBuffer, TossRelabeller
 from sb3_toss.envs.robot import SWING_PLANE_OFFSET, plane_distance
-from sb3_toss.objects import get_object
 from sb3_toss.errors import UsageError
+from sb3_toss.objects import get_object
 from sb3_toss.reward import RewardConfig
 
 O1 = get_object("O1")
