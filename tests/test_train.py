@@ -46,6 +46,8 @@ def test_config_round_trip(tmp_path):
         ({"aimed_training": 1}, "aimed_training=1 must be true or false"),
         ({"aimed_search": False, "aimed_training": True}, "aimed_training=True needs aimed"),
         ({"search_candidates": 0}, "search_candidates=0 must be a positive integer"),
+        ({"head": "landing", "aimed_search": False}, "head='landing' needs aimed_search=True"),
+        ({"head": "landing", "relabel_ratio": 0.5}, "does not apply to head='landing'"),
         ({"search_candidates": 2.5}, "search_candidates=2.5 must be an integer"),
         ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
         ({"cpattern": 3}, "cpattern=3 must be a C-pattern label"),
@@ -125,6 +127,23 @@ def test_aimed_search_when_acting_leaves_training_bit_identical(tmp_path):
     log_a = pd.read_csv(tmp_path / "aimed" / "rewards.csv")
     log_b = pd.read_csv(tmp_path / "plain" / "rewards.csv")
     pd.testing.assert_frame_equal(log_a, log_b)
+
+
+def test_train_the_landing_head(tmp_path):
+    """head='landing' trains the landing critic in both stages, from its landing buffer,
+    aimed in training, without relabelling, and saves a model the safe loader reads."""
+    from sb3_toss.envs.landing import LandingReplayBuffer
+    from sb3_toss.models import load_toss_model
+
+    config = replace(TINY, head="landing")
+    assert config.relabel == 0.0
+    train(config, tmp_path, progress_bar=False)
+    model = load_toss_model(tmp_path / "model.zip")
+    assert model.q_net.landing == {} and model.q_net.sweeps == 0
+    assert model.q_net.starts_in_training and model.q_net.search_starts["name"] == "toss-aimed"
+    assert model.replay_buffer_class is LandingReplayBuffer
+    log = pd.read_csv(tmp_path / "rewards.csv")
+    assert len(log) == 30 and log.landing_s.notna().all()
 
 
 def test_train_sequential_heads_on_the_full_arm(tmp_path):
