@@ -137,9 +137,10 @@ def _physical_memory() -> int | None:
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (defaults: the paper's protocol, with the
-    learner that measures best: the action-in critic with the swing's ballistic landing as a
-    further input, gamma 0, hindsight relabelling and per-factor exploration over the first
-    half of each stage; see ``PAPER_LEARNER``).
+    learner that measures best: the landing critic, which learns where each toss puts the box
+    with the swing's ballistic landing as a further input and tosses where the box most
+    likely lands upright in its slot, searched from aimed starts, with per-factor
+    exploration over the first half of each stage; see ``PAPER_LEARNER`` for the paper's).
 
     :param object_name: trained object (``O1``-``O3``, or any catalogue name)
     :param size_mm: custom box (width, depth, height) in mm instead of ``object_name``
@@ -168,7 +169,9 @@ class TrainConfig:
     :param learning_starts: tosses before the first gradient step
     :param target_update_interval: tosses between target-network updates
     :param dueling: dueling aggregation of the branch heads
-    :param head: Q-heads, ``"branching"`` (the paper's), ``"sequential"`` or ``"critic"``
+    :param head: Q-heads: ``"landing"`` (default: the critic that learns where the box lands
+        and acts on the probability of landing it in the slot, see :mod:`~sb3_toss.envs.landing`),
+        ``"branching"`` (the paper's), ``"sequential"`` or ``"critic"`` (the reward's)
         (see :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
     :param relabel_ratio: share of every main-stage minibatch aimed at another slot in
         hindsight (:class:`~sb3_toss.envs.relabel.RelabelReplayBuffer`); target-conditioned
@@ -217,7 +220,7 @@ class TrainConfig:
     learning_starts: int = 100
     target_update_interval: int = 500
     dueling: bool = False
-    head: str = "critic"
+    head: str = "landing"
     relabel_ratio: float | None = None
     td_target: str = "mean"
     branch_exploration: str = "independent"
@@ -254,11 +257,6 @@ class TrainConfig:
             )
         if self.head == "landing" and not self.aimed_search:
             raise UsageError("head='landing' needs aimed_search=True (its search reads the target)")
-        if self.head == "landing" and self.relabel_ratio:
-            raise UsageError(
-                f"relabel_ratio={self.relabel_ratio} does not apply to head='landing': it learns "
-                "landings, which are the same whatever slot was aimed at"
-            )
         if self.head != "branching" and self.dueling:
             raise UsageError("dueling=True needs head='branching'")
         if self.action_features is not None:
@@ -284,6 +282,11 @@ class TrainConfig:
             raise UsageError(
                 f"relabel_ratio={self.relabel_ratio} needs the target in the observation: "
                 "paper_state=False"
+            )
+        if self.head == "landing" and self.relabel_ratio:
+            raise UsageError(
+                f"relabel_ratio={self.relabel_ratio} does not apply to head='landing': it learns "
+                "landings, which are the same whatever slot was aimed at"
             )
         if isinstance(self.reward, dict):
             object.__setattr__(self, "reward", RewardConfig.from_dict(self.reward))

@@ -27,6 +27,7 @@ CONFIGS = {
     "batch_int.json": {"batch_size": 10**9},
     "unknown.json": {"speed": 3},
     "list.json": [1, 2],
+    "landing.json": {"head": "landing"},
 }
 
 
@@ -92,7 +93,8 @@ CASES = [
     ("train --set aimed_search=1", "aimed_search=1"),
     ("train --set local_noise=-2", "local_noise=-2"),
     ("train --set search_candidates=0", "search_candidates=0"),
-    ("train --set aimed_search=false --set aimed_training=true", "aimed_training=True"),
+    ("train --head critic --set aimed_search=false --set aimed_training=true", "aimed_training"),
+    ("train --set aimed_search=false", "head='landing' needs aimed_search=True"),
     ("train --eval-freq -1", "--eval-freq -1"),
     ("train --save-freq -1", "--save-freq -1"),
     ("train --tensorboard-log afile/tb", "afile"),
@@ -153,6 +155,7 @@ CASES = [
     ("tune --n-trials 1 --storage postgresql:/user:secret@localhost/db", ":***@localhost"),
     ("tune --n-trials 1 --study-dir afile/study", "afile"),
     ("tune --n-trials 0", "--n-trials 0"),
+    ("tune --n-trials 1 --config landing.json", "head='landing' does not learn from the reward"),
     ("tune --best --output afile/best.json", "afile"),
     ("tune", "--n-trials"),
     # export

@@ -44,7 +44,10 @@ def test_config_round_trip(tmp_path):
         ({"local_noise": -1.0}, "local_noise=-1.0 must be at least 0"),
         ({"aimed_search": "yes"}, "aimed_search='yes' must be true or false"),
         ({"aimed_training": 1}, "aimed_training=1 must be true or false"),
-        ({"aimed_search": False, "aimed_training": True}, "aimed_training=True needs aimed"),
+        (
+            {"head": "critic", "aimed_search": False, "aimed_training": True},
+            "aimed_training=True needs aimed",
+        ),
         ({"search_candidates": 0}, "search_candidates=0 must be a positive integer"),
         ({"head": "landing", "aimed_search": False}, "head='landing' needs aimed_search=True"),
         ({"head": "landing", "relabel_ratio": 0.5}, "does not apply to head='landing'"),
@@ -112,7 +115,7 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
 def test_aimed_search_when_acting_leaves_training_bit_identical(tmp_path):
     """The default aims the search when acting only: the trained weights, the reward log and
     the training search's actions are those of a run without it."""
-    config = replace(TINY, prior_episodes=0)
+    config = replace(TINY, prior_episodes=0, head="critic")
     train(config, tmp_path / "aimed", progress_bar=False)
     train(replace(config, aimed_search=False), tmp_path / "plain", progress_bar=False)
     aimed = BranchingDQN.load(tmp_path / "aimed" / "model.zip")
@@ -170,10 +173,11 @@ def test_train_critic_relabels_the_main_stage_only(tmp_path):
     assert TrainConfig.load(tmp_path / "config.json").relabel_ratio == 0.5
 
 
-def test_relabelling_is_on_by_default_where_there_is_a_target():
-    assert TrainConfig().relabel == 0.8
-    assert TrainConfig(paper_state=True).relabel == 0.0
-    assert TrainConfig(relabel_ratio=0.0).relabel == 0.0
+def test_relabelling_is_on_by_default_where_a_reward_critic_has_a_target():
+    assert TrainConfig(head="critic").relabel == 0.8
+    assert TrainConfig(head="critic", paper_state=True).relabel == 0.0
+    assert TrainConfig(head="critic", relabel_ratio=0.0).relabel == 0.0
+    assert TrainConfig().relabel == 0.0  # the landing critic needs none
 
 
 def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
@@ -278,7 +282,8 @@ def test_short_training_beats_random(tmp_path):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        ([], {"head": "critic", "gamma": 0.0, "relabel": 0.8}),
+        ([], {"head": "landing", "gamma": 0.0, "relabel": 0.0}),
+        (["--head", "critic"], {"head": "critic", "gamma": 0.0, "relabel": 0.8}),
         (["--paper-learner"], {"head": "branching", "gamma": 0.8, "relabel": 0.0}),
         (["--paper-learner", "--head", "critic"], {"head": "critic", "gamma": 0.8}),
         (["--paper-state", "--cpattern", "C1F1M0"], {"relabel": 0.0, "cpattern": "C1F1M0"}),

@@ -409,7 +409,7 @@ def best_config(study) -> tuple[TrainConfig, Any]:
         raise UsageError(f"study '{study.study_name}' has no complete trial yet")
     best = study.best_trial
     stored = study.user_attrs.get(_SETTINGS_ATTR)
-    base = TrainConfig.from_dict(stored["base"]) if stored else TrainConfig()
+    base = TrainConfig.from_dict(stored["base"]) if stored else TrainConfig(head="critic")
     defaults = TrainConfig()
     base = replace(base, **{k: getattr(defaults, k) for k in BUDGET_FIELDS})
     return config_from_params(best.params, base), best

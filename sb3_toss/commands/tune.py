@@ -178,7 +178,14 @@ def _settings(args: argparse.Namespace, study_dir: Path):
     from sb3_toss.training import TrainConfig
     from sb3_toss.tuning.objective import ObjectiveSettings, default_eval_every
 
-    base = TrainConfig.load(args.config) if args.config else TrainConfig()
+    # A study tunes the reward, so it trains the critic that learns from the reward; the
+    # default landing critic learns landings and would not see the parameters at all.
+    base = TrainConfig.load(args.config) if args.config else TrainConfig(head="critic")
+    if base.head == "landing":
+        raise UsageError(
+            f"{args.config}: head='landing' does not learn from the reward, which is what a "
+            "study tunes; set head to 'critic', 'branching' or 'sequential'"
+        )
     explicit = {}
     changes = {}
     for name in ("episodes", "prior_episodes", "episode_length"):
