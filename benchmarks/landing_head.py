@@ -73,7 +73,7 @@ def fit(obs, actions, infos, obj, args, seed: int) -> BranchingDQN:
         "search_starts": aimed_starts_spec(obj),
         "starts_in_training": True,
         "sweeps": 0,
-        "landing": {},
+        "landing": {"window": list(args.window)},
     }
     model = BranchingDQN(
         "MlpPolicy",
@@ -112,6 +112,9 @@ def main() -> None:
     parser.add_argument("--sweeps", type=int, nargs="+", default=[0])
     parser.add_argument("--per-slot", type=int, default=10, help="greedy tosses per slot")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument(
+        "--window", type=float, nargs=2, default=[0.04, 0.03], help="landing window (m)"
+    )
     parser.add_argument("--run-model", action="store_true", help="score the run's model too")
     args = parser.parse_args()
     if min(*args.tosses, args.updates, args.batch, args.per_slot, *args.candidates) < 1:
@@ -135,6 +138,7 @@ def main() -> None:
                     model.q_net.set_act_search(k, sweeps)
                     rate, rows = score(model, obj, args, seed)
                     record = {"model": "landing", "tosses": len(obs), "seed": seed}
+                    record["window"] = args.window
                     record |= {"candidates": k, "sweeps": sweeps, "in_slot": round(rate, 3)}
                     print(json.dumps(record | {"rows": rows, "fit_s": round(fit_s)}), flush=True)
 

@@ -2,7 +2,7 @@
 
 The landing critic (``policy_kwargs={"head": "critic", "landing": {...}}`` of
 :class:`~sb3_toss.bdqn.BranchingDQN`) learns where an action puts the box, not what it
-scored: its minibatches carry each toss's landing (:data:`~sb3_toss.bdqn.LANDING_FIELDS`)
+scored: its minibatches carry each toss's landing (:data:`LANDING_FIELDS`)
 beside SB3's entries. A landing does not depend on the slot aimed at once it is measured
 along the swing plane (``Toss-v0``'s ``info["landing_s"]``), so no relabelling is needed:
 every toss teaches the model about every slot at the distance where it landed.
@@ -18,10 +18,14 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_toss.bdqn import LANDING_FIELDS
 from sb3_toss.errors import UsageError
 
 from .scene import SHELF_HEIGHT
+
+#: The columns of ``LandingSamples.landings``: those the landing critic reads
+#: (``sb3_toss.bdqn.LANDING_FIELDS``, the same names in the same order, checked by the tests;
+#: this package imports nothing of the learner)
+LANDING_FIELDS = ("released", "on_shelf", "landing_s", "dx", "dy", "in_slot")
 
 # A box whose lowest point ends this far below the shelf's top fell off it (the contact
 # slop of a box at rest on the shelf is far less).
@@ -41,7 +45,7 @@ class LandingSamples(NamedTuple):
 
 
 def landing_row(info: dict[str, Any]) -> list[float]:
-    """One toss's :data:`~sb3_toss.bdqn.LANDING_FIELDS` from its ``info``."""
+    """One toss's :data:`LANDING_FIELDS` from its ``info``."""
     released = bool(info["released"])
     on_shelf = released and float(info["d_z"]) >= SHELF_HEIGHT - _FELL_OFF
     return [

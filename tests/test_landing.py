@@ -19,6 +19,7 @@ from gymnasium import spaces
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss import BranchingDQN
 from sb3_toss.bdqn import LANDING_FIELDS
+from sb3_toss.envs import landing as landing_module
 from sb3_toss.envs.ballistic import aimed_starts_spec
 from sb3_toss.envs.landing import LandingReplayBuffer, landing_row
 from sb3_toss.envs.robot import plane_distance
@@ -89,6 +90,10 @@ def test_env_reports_where_the_box_came_to_rest_along_the_plane():
     assert len(row) == len(LANDING_FIELDS)
     assert row[0] == float(info["released"]) and row[5] == float(info["in_slot"])
     env.close()
+
+
+def test_the_buffer_and_the_critic_agree_on_the_columns():
+    assert landing_module.LANDING_FIELDS == LANDING_FIELDS
 
 
 def test_landing_row_by_hand():
