@@ -208,3 +208,57 @@ def test_landing_critic_refuses_what_it_cannot_use():
                 policy_kwargs=landing_kwargs(**bad),
             )
     env.close()
+
+
+def test_landing_loss_is_the_likelihood_written_out():
+    """The loss against the same likelihood computed by hand in NumPy on one minibatch:
+    release and shelf by cross-entropy, the rest position and the lateral error by Gaussian
+    NLL over the boxes on the shelf, upright in the slot over the boxes near its centre."""
+    env = gym.make("sb3_toss/Toss-v0")
+    model = BranchingDQN(
+        "MlpPolicy",
+        env,
+        device="cpu",
+        seed=1,
+        replay_buffer_class=LandingReplayBuffer,
+        policy_kwargs=landing_kwargs(),
+    )
+    rng = np.random.default_rng(0)
+    n = 12
+    obs = th.as_tensor(rng.uniform(-1, 1, (n, 6)), dtype=th.float32)
+    actions = th.as_tensor(np.stack([rng.integers(k, size=n) for k in NVEC], 1))
+    released = np.array([1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1], float)
+    on_shelf = np.array([1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1], float)
+    dx = np.array([0.01, -0.03, 0.05, 0.0, 0.2, -0.039, 0.0, 0.1, 0.0, 0.3, 0.02, 0.0])
+    dy = np.array([0.0, 0.02, 0.0, 0.031, 0.0, -0.01, 0.0, 0.0, 0.0, 0.0, 0.029, 0.01])
+    in_slot = np.array([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 1], float)
+    landing_s = 0.45 + dx
+    landings = np.column_stack([released, on_shelf, landing_s, dx, dy, in_slot])
+    data = type("Samples", (), {})()
+    data.observations, data.actions = obs, actions
+    data.landings = th.as_tensor(landings, dtype=th.float32)
+    with th.no_grad():
+        loss = float(model._landing_loss(data, 0.0))
+        out, prior = model.q_net.landing_outputs(obs, actions)
+    out, prior = out.double().numpy(), prior.double().numpy()
+
+    def bce(logit, label, weight=1.0):
+        p = 1.0 / (1.0 + np.exp(-logit))
+        return np.mean(-weight * (label * np.log(p) + (1 - label) * np.log(1 - p)))
+
+    def nll(error, mean, log_var):
+        log_var = np.clip(log_var, -12.0, 4.0)
+        terms = 0.5 * (log_var + (error - mean) ** 2 / np.exp(log_var))
+        return (terms * on_shelf).sum() / on_shelf.sum()
+
+    near = on_shelf * (np.abs(dx) < 0.04) * (np.abs(dy) < 0.03)
+    assert near.tolist() == [1, 1, 0, 0, 0, 1, 0, 0, 0, 0, 1, 1]  # 0.031 across is out
+    expected = (
+        bce(out[:, 0], released)
+        + bce(out[:, 1], on_shelf, released)
+        + nll(landing_s - prior, out[:, 2], out[:, 3])
+        + nll(dy, out[:, 4], out[:, 5])
+        + bce(out[:, 6], in_slot, near) * n / near.sum()
+    )
+    assert loss == pytest.approx(expected, rel=1e-5)
+    env.close()

@@ -14,6 +14,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from torch.nn import functional as F
 
 from sb3_toss.bdqn.policies import (
+    LOG_VAR_RANGE,
     BranchingDQNPolicy,
     BranchingQNetwork,
     MlpPolicy,
@@ -365,7 +366,7 @@ class BranchingDQN(DQN):
         loss = bce(out[:, 0], released) + bce(out[:, 1], on_shelf, weight=released)
         shelf = on_shelf.sum().clamp(min=1.0)
         for k, error in ((2, landing_s - prior), (4, dy)):
-            log_var = out[:, k + 1].clamp(-12.0, 4.0)
+            log_var = out[:, k + 1].clamp(*LOG_VAR_RANGE)
             nll = 0.5 * (log_var + (error - out[:, k]) ** 2 / log_var.exp())
             loss = loss + (nll * on_shelf).sum() / shelf
         # Upright in the slot is learned from the boxes that came to rest near its centre

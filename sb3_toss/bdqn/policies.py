@@ -55,7 +55,8 @@ LANDING_FIELDS = ("released", "on_shelf", "landing_s", "dx", "dy", "in_slot")
 #: ``landing_prior``, if they have one) and across it; logit of resting upright in the slot
 #: when the box comes to rest within the window of its centre
 LANDING_OUTPUTS = 7
-_LOG_VAR = (-12.0, 4.0)
+#: Range the log-variances of a landing critic are clamped to (m^2, as e^x)
+LOG_VAR_RANGE = (-12.0, 4.0)
 
 
 def _normal_cdf(x: th.Tensor) -> th.Tensor:
@@ -144,7 +145,9 @@ def _check_landing(
     if (
         not isinstance(window, (list, tuple))
         or len(window) != 2
-        or not all(isinstance(w, (int, float)) and w > 0 for w in window)
+        or not all(
+            isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in window
+        )
     ):
         raise UsageError(f"landing window={window!r}: expected two positive distances in m")
     return float(window[0]), float(window[1])
@@ -502,9 +505,9 @@ class BranchingQNetwork(BasePolicy):
         """
         wx, wy = self.landing_window
         mu_s = prior + out[..., 2]
-        sd_s = th.exp(0.5 * out[..., 3].clamp(*_LOG_VAR))
+        sd_s = th.exp(0.5 * out[..., 3].clamp(*LOG_VAR_RANGE))
         mu_y = out[..., 4]
-        sd_y = th.exp(0.5 * out[..., 5].clamp(*_LOG_VAR))
+        sd_y = th.exp(0.5 * out[..., 5].clamp(*LOG_VAR_RANGE))
         p_s = _normal_cdf((target + wx - mu_s) / sd_s) - _normal_cdf((target - wx - mu_s) / sd_s)
         p_y = _normal_cdf((wy - mu_y) / sd_y) - _normal_cdf((-wy - mu_y) / sd_y)
         return (
