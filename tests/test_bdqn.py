@@ -1,7 +1,3 @@
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import gymnasium as gym
@@ -450,7 +446,7 @@ def test_save_load(tmp_path):
 
 
 @pytest.mark.parametrize("head", ["branching", "sequential", "critic"])
-def test_load_in_fresh_process(tmp_path, head):
+def test_load_in_fresh_process(tmp_path, head, fresh_process):
     model = small_model(policy_kwargs={"head": head})
     model.learn(200)
     obs = fixed_obs()
@@ -487,16 +483,7 @@ def test_load_in_fresh_process(tmp_path, head):
         print(json.dumps({{"actions": actions.tolist(), "dtype": str(actions.dtype)}}))
         """
     )
-    result = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    assert result.returncode == 0, result.stderr
-    out = json.loads(result.stdout.strip().splitlines()[-1])
+    out = fresh_process(code)
     assert out["dtype"] == "int64"
     np.testing.assert_array_equal(np.array(out["actions"]), expected)
 

@@ -3,11 +3,7 @@ landing distance, training, save/load in a fresh process, and its errors."""
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import subprocess
-import sys
 import textwrap
 
 import gymnasium as gym
@@ -140,7 +136,7 @@ def test_buffer_samples_each_toss_with_its_own_landing():
         buffer.add(obs, obs, np.zeros((2, 6)), np.zeros(2), np.zeros(2), [{}, {}])
 
 
-def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_path):
+def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_path, fresh_process):
     env = gym.make("sb3_toss/Toss-v0")
     model = BranchingDQN(
         "MlpPolicy",
@@ -175,16 +171,7 @@ def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_pa
         print(json.dumps(actions.tolist()))
         """
     )
-    result = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    assert result.returncode == 0, result.stderr
-    np.testing.assert_array_equal(json.loads(result.stdout.strip().splitlines()[-1]), acted)
+    np.testing.assert_array_equal(fresh_process(code), acted)
     env.close()
 
 
