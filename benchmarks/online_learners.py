@@ -160,6 +160,7 @@ LANDING = {
 VARIANTS["landing"] = (LANDING, 0.0)
 VARIANTS["landing-joint"] = ({**BALLISTIC, "policy_kwargs": LANDING["policy_kwargs"]}, 0.0)
 VARIANTS["landing-gs2"] = ({**LANDING, "gradient_steps": 2}, 0.0)  # two updates per toss
+VARIANTS["landing-b256"] = ({**LANDING, "batch_size": 256}, 0.0)  # minibatches of 256
 #: Variants whose relabelling aims this share of the relabelled rows at the slot the box
 #: landed nearest (``RelabelReplayBuffer(achieved_ratio=...)``) rather than a random one
 ACHIEVED = {"critic-physics-achieved": 0.5, "critic-physics-achieved-all": 1.0}
