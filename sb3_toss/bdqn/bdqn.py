@@ -26,6 +26,10 @@ SelfBranchingDQN = TypeVar("SelfBranchingDQN", bound="BranchingDQN")
 
 TD_TARGETS = ("mean", "independent")
 BRANCH_EXPLORATIONS = ("joint", "independent")
+_NEEDS_LANDINGS = (
+    "a landing critic needs a replay buffer whose samples carry the landings "
+    "(replay_buffer_class=sb3_toss.envs.landing.LandingReplayBuffer)"
+)
 
 
 class BranchingDQN(DQN):
@@ -218,10 +222,7 @@ class BranchingDQN(DQN):
         super()._setup_model()
         # Up front rather than at the first gradient step, hundreds of tosses in.
         if self.q_net.landing is not None and not hasattr(self.replay_buffer, "landings"):
-            raise UsageError(
-                "a landing critic needs a replay buffer whose samples carry the landings "
-                "(replay_buffer_class=sb3_toss.envs.landing.LandingReplayBuffer)"
-            )
+            raise UsageError(_NEEDS_LANDINGS)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)
@@ -351,11 +352,8 @@ class BranchingDQN(DQN):
         boxes that came to rest within the window of its centre). No TD target: a toss's
         landing is all its value depends on."""
         landings = getattr(data, "landings", None)
-        if landings is None:
-            raise UsageError(
-                "a landing critic needs a replay buffer whose samples carry the landings "
-                "(replay_buffer_class=sb3_toss.envs.landing.LandingReplayBuffer)"
-            )
+        if landings is None:  # a buffer swapped in after set-up (load_replay_buffer)
+            raise UsageError(_NEEDS_LANDINGS)
         q_net = self.q_net
         indices = data.actions.long() - q_net.action_start
         out, prior = q_net.landing_outputs(data.observations, indices)

@@ -469,16 +469,22 @@ class BranchingQNetwork(BasePolicy):
             q = th.cat([q, *(critic(x) for critic in self.more_critics)], dim=2)
         return q if each else q.min(dim=2).values
 
-    def _action_code(self, indices: th.Tensor, dtype: th.dtype) -> tuple[th.Tensor, th.Tensor]:
-        """The critic's action input (bins scaled to [-1, 1], then the action features) and
-        the features' own guess of the rest position along the plane (0 without one)."""
+    def _action_code(
+        self, indices: th.Tensor, dtype: th.dtype
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """The critic's action input (bins scaled to [-1, 1], then the action features) and,
+        for a landing critic, the features' own guess of the rest position along the plane
+        (0 without one; ``None`` for the reward critic)."""
         code = 2.0 * indices.to(dtype) / (self.nvec - 1).clamp(min=1) - 1.0
-        prior = code.new_zeros(code.shape[:-1])
+        prior = None
         if self.features_module is not None:
             features = self.features_module(indices).to(dtype)
             code = th.cat([code, features], dim=-1)
             if self.landing is not None and hasattr(self.features_module, "landing_prior"):
                 prior = self.features_module.landing_prior(features)
+        if prior is None and self.landing is not None:
+            prior = code.new_zeros(code.shape[:-1])
+        # The reward critic's search and update need no prior: nothing is made for them.
         return code, prior
 
     def landing_outputs(self, obs: PyTorchObs, indices: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -738,7 +744,6 @@ class BranchingDQNPolicy(DQNPolicy):
         landing: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
-        _check_landing(landing, head, search_starts, n_critics, anchors)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
         self.branch_args = {
             "dueling": dueling,
