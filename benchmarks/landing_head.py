@@ -40,8 +40,6 @@ def logged_tosses(run: Path, n: int, obj) -> tuple[np.ndarray, np.ndarray, list[
     """Observations, actions and landing infos of the first ``n`` main-stage tosses."""
     log = pd.read_csv(run / "rewards.csv")
     log = log[log.stage == "main"].head(n)
-    if "slot" not in log or log.slot.isna().any():
-        raise SystemExit(f"{run}: rewards.csv has no target slots (a paper-state run?)")
     relabeller = TossRelabeller(obj, RewardConfig())
     bounds = GraspRanges().bounds(obj)
     grasp_cols = ["grasp_horizontal", "grasp_vertical", "grasp_angle", "grasp_width"]
@@ -119,10 +117,14 @@ def main() -> None:
     args = parser.parse_args()
     if min(*args.tosses, args.updates, args.batch, args.per_slot, *args.candidates) < 1:
         parser.error("--tosses, --updates, --batch, --per-slot, --candidates must be >= 1")
-    if not (args.run / "rewards.csv").is_file():
-        parser.error(f"{args.run}: no rewards.csv")
+    if min(*args.window) <= 0 or min(args.sweeps) < 0:
+        parser.error(f"--window {args.window} must be positive, --sweeps {args.sweeps} >= 0")
+    if not (args.run / "rewards.csv").is_file() or not (args.run / "config.json").is_file():
+        parser.error(f"{args.run}: no rewards.csv and config.json of a training run")
     th.set_num_threads(1)
     config = json.loads((args.run / "config.json").read_text())
+    if config.get("paper_state"):
+        parser.error(f"{args.run}: a paper-state run has no target slots to fit landings for")
     obj = get_object(config.get("object_name", "O1"))
     if args.run_model:
         rate, rows = score(load_toss_model(args.run / "model.zip"), obj, args, 0)
