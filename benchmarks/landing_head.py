@@ -13,9 +13,11 @@ Usage::
 
     python benchmarks/landing_head.py runs/O1 --tosses 20000 60000 --updates 8000
     python benchmarks/landing_head.py runs/O1 --sweeps 0 2 --candidates 512 2048
+    python benchmarks/landing_head.py runs/O1 --tosses 60000 --bins 0 0.01 --seeds 0 1
 """
 
 import argparse
+import itertools
 import json
 import time
 from pathlib import Path
@@ -63,7 +65,7 @@ def logged_tosses(run: Path, n: int, obj) -> tuple[np.ndarray, np.ndarray, list[
     return obs.astype(np.float32), actions, infos
 
 
-def fit(obs, actions, infos, obj, args, seed: int) -> BranchingDQN:
+def fit(obs, actions, infos, obj, args, seed: int, bin_width: float) -> BranchingDQN:
     env = TossEnv(object_name=obj.name)
     policy_kwargs = {
         "head": "critic",
@@ -71,7 +73,7 @@ def fit(obs, actions, infos, obj, args, seed: int) -> BranchingDQN:
         "search_starts": aimed_starts_spec(obj),
         "starts_in_training": True,
         "sweeps": 0,
-        "landing": {"window": list(args.window)},
+        "landing": {"window": list(args.window)} | ({"bin": bin_width} if bin_width else {}),
     }
     model = BranchingDQN(
         "MlpPolicy",
@@ -113,12 +115,22 @@ def main() -> None:
     parser.add_argument(
         "--window", type=float, nargs=2, default=[0.04, 0.03], help="landing window (m)"
     )
+    parser.add_argument(
+        "--bins",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        help="histogram bin widths of the rest positions (m); 0: Gaussian",
+    )
     parser.add_argument("--run-model", action="store_true", help="score the run's model too")
     args = parser.parse_args()
     if min(*args.tosses, args.updates, args.batch, args.per_slot, *args.candidates) < 1:
         parser.error("--tosses, --updates, --batch, --per-slot, --candidates must be >= 1")
-    if min(*args.window) <= 0 or min(args.sweeps) < 0:
-        parser.error(f"--window {args.window} must be positive, --sweeps {args.sweeps} >= 0")
+    if min(*args.window) <= 0 or min(args.sweeps) < 0 or min(args.bins) < 0:
+        parser.error(
+            f"--window {args.window} must be positive, --sweeps {args.sweeps} and "
+            f"--bins {args.bins} >= 0"
+        )
     if not (args.run / "rewards.csv").is_file() or not (args.run / "config.json").is_file():
         parser.error(f"{args.run}: no rewards.csv and config.json of a training run")
     th.set_num_threads(1)
@@ -131,16 +143,16 @@ def main() -> None:
         print(json.dumps({"model": "run", "in_slot": round(rate, 3), "rows": rows}), flush=True)
     for n in args.tosses:
         obs, actions, infos = logged_tosses(args.run, n, obj)
-        for seed in args.seeds:
+        for seed, bin_width in itertools.product(args.seeds, args.bins):
             t0 = time.perf_counter()
-            model = fit(obs, actions, infos, obj, args, seed)
+            model = fit(obs, actions, infos, obj, args, seed, bin_width)
             fit_s = time.perf_counter() - t0
             for k in args.candidates:
                 for sweeps in args.sweeps:
                     model.q_net.set_act_search(k, sweeps)
                     rate, rows = score(model, obj, args, seed)
                     record = {"model": "landing", "tosses": len(obs), "seed": seed}
-                    record["window"] = args.window
+                    record |= {"window": args.window, "bin": bin_width}
                     record |= {"candidates": k, "sweeps": sweeps, "in_slot": round(rate, 3)}
                     print(json.dumps(record | {"rows": rows, "fit_s": round(fit_s)}), flush=True)
 

@@ -166,6 +166,10 @@ VARIANTS["landing-b256"] = ({**LANDING, "batch_size": 256}, 0.0)  # minibatches 
 ACHIEVED = {"critic-physics-achieved": 0.5, "critic-physics-achieved-all": 1.0}
 VARIANTS["critic-physics-achieved"] = VARIANTS["critic-physics"]
 VARIANTS["critic-physics-achieved-all"] = VARIANTS["critic-physics"]
+#: Variants trained on other tosses than Toss-v0's default: ``landing-empty`` never has a
+#: movable neighbour around the slot (``TossEnv(neighbours=False)``), as it is scored
+TRAIN_ENV = {"landing-empty": {"neighbours": False}}
+VARIANTS["landing-empty"] = VARIANTS["landing"]
 
 
 class ScoreAt(BaseCallback):
@@ -191,6 +195,8 @@ def train(
     if args.setting == "paper":
         env_kwargs.update(paper_state=True, cpattern="C1F1M0")
         relabel = 0.0  # no target to aim elsewhere
+    else:
+        env_kwargs.update(TRAIN_ENV.get(variant, {}))
     env = gym.make("sb3_toss/Toss-v0", **env_kwargs)
     extra = {}
     if relabel > 0:

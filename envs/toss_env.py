@@ -121,6 +121,8 @@ class TossEnv(gym.Env):
     :param paper_state: the paper's exact 4-value observation, one fixed target slot
     :param target_slot: the fixed slot for ``paper_state`` (default an interior slot)
     :param cpattern: always use this C-pattern (label) instead of a random mix
+    :param neighbours: ``False``: never a movable neighbour; the slot is drawn uniformly from
+        the 20 and its C-pattern follows from its walls (C1F1M0, C2F2M0 or C3F3M0)
     :param reward_config: reward weights and thresholds
     :param episode_length: tosses per episode (truncation), 30 in the paper
     :param render_mode: ``None``, ``"rgb_array"`` (the scene after the last toss) or
@@ -142,6 +144,7 @@ class TossEnv(gym.Env):
         paper_state: bool = False,
         target_slot: tuple[int, int] | None = None,
         cpattern: str | None = None,
+        neighbours: bool = True,
         reward_config: RewardConfig | None = None,
         episode_length: int = 30,
         render_mode: str | None = None,
@@ -161,6 +164,9 @@ class TossEnv(gym.Env):
         self.render_mode = render_mode
         self._frames: list[np.ndarray] = []
         self.fixed_pattern = parse_cpattern(cpattern) if cpattern is not None else None
+        if cpattern is not None and not neighbours:
+            raise UsageError(f"cpattern={cpattern!r} and neighbours=False: choose one")
+        self.neighbours = bool(neighbours)
         # Only the target's four neighbours are ever in the container.
         self.world = World(self.obj, arm=arm, max_boxes=4)
         grid = self.world.grid
@@ -185,6 +191,8 @@ class TossEnv(gym.Env):
     def _draw_scene(self, pattern: CPattern | None, slot: tuple[int, int] | None) -> None:
         rng = self.np_random
         grid = self.world.grid
+        if slot is None and pattern is None and not self.neighbours:
+            slot = (int(rng.integers(grid.rows)), int(rng.integers(grid.cols)))
         if slot is None:
             if pattern is None:
                 pattern = ALL_CPATTERNS[int(rng.integers(len(ALL_CPATTERNS)))]
@@ -196,7 +204,9 @@ class TossEnv(gym.Env):
             ]
             slot = slots[int(rng.integers(len(slots)))]
         allowed = [p for p in ALL_CPATTERNS if p.n_walls == self._n_walls(slot)]
-        if pattern is None:
+        if pattern is None and not self.neighbours:
+            pattern = next(p for p in allowed if p.n_movable == 0)
+        elif pattern is None:
             pattern = allowed[int(rng.integers(len(allowed)))]
         elif pattern not in allowed:
             raise UsageError(

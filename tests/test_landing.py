@@ -249,3 +249,122 @@ def test_landing_loss_is_the_likelihood_written_out():
     )
     assert loss == pytest.approx(expected, rel=1e-5)
     env.close()
+
+
+def histogram_model(**more) -> BranchingDQN:
+    return BranchingDQN(
+        "MlpPolicy",
+        gym.make("sb3_toss/Toss-v0"),
+        device="cpu",
+        seed=1,
+        replay_buffer_class=LandingReplayBuffer,
+        policy_kwargs=landing_kwargs(landing={"bin": 0.01, **more}),
+    )
+
+
+def test_histogram_success_probability_by_hand():
+    q_net = histogram_model().q_net
+    # 80 bins of 1 cm along (+-0.40 m) and 30 across (+-0.15 m), an overflow bin either side.
+    assert (q_net.n_along, len(q_net.across_edges) + 1) == (82, 32)
+    assert q_net.heads.out_features == 2 + 82 + 32 + 1
+    sure, never = 30.0, -30.0
+
+    def outputs(along: th.Tensor, across: th.Tensor) -> th.Tensor:
+        return th.cat([th.tensor([sure, sure]), along, across, th.tensor([sure])])
+
+    # Every inner bin equally likely: the window's share of each span, 8/80 along and 6/30
+    # across, whether or not the window's ends fall on bin edges.
+    flat = outputs(
+        th.tensor([never] + [0.0] * 80 + [never]), th.tensor([never] + [0.0] * 30 + [never])
+    )
+    for target in (0.45, 0.455):
+        p = q_net.success(flat, th.tensor(target), th.tensor(0.45))
+        assert float(p) == pytest.approx(0.1 * 0.2, rel=1e-6)
+    # The window reaching past the histogram's end: 6 of its 8 cm are inside.
+    p = q_net.success(flat, th.tensor(0.45 + 0.38), th.tensor(0.45))
+    assert float(p) == pytest.approx(0.06 / 0.8 * 0.2, rel=1e-6)
+    # All mass in bin [0.05, 0.06) beyond the prior: the window 0.05 beyond it covers the
+    # bin whole, the window 0.095 beyond it (0.055 to 0.135) half; overflow counts nothing.
+    peak = th.full((82,), never)
+    peak[1 + 45] = sure
+    centred = th.full((32,), never)
+    centred[1 + 15] = sure  # [0, 0.01) across
+    out = outputs(peak, centred)
+    assert float(q_net.success(out, th.tensor(0.50), th.tensor(0.45))) == pytest.approx(
+        1.0, abs=1e-6
+    )
+    assert float(q_net.success(out, th.tensor(0.545), th.tensor(0.45))) == pytest.approx(
+        0.5, abs=1e-5
+    )
+    overflow = th.full((82,), never)
+    overflow[-1] = sure
+    assert float(q_net.success(outputs(overflow, centred), th.tensor(0.39), th.tensor(0.0))) < 1e-9
+
+
+def test_histogram_target_by_hand():
+    from sb3_toss.bdqn.policies import histogram_target
+
+    edges = th.linspace(-0.4, 0.4, 81, dtype=th.float64)
+    x = th.tensor([0.005, 1.0, -0.4], dtype=th.float64)
+    target = histogram_target(x, edges, 0.0075)
+    assert target.shape == (3, 82)
+    np.testing.assert_allclose(target.sum(dim=1).numpy(), 1.0, atol=1e-12)
+    # At the centre of bin [0, 0.01): Phi(2/3) - Phi(-2/3) of it, its neighbours the same
+    # either side.
+    assert float(target[0, 41]) == pytest.approx(phi(2 / 3) - phi(-2 / 3), abs=1e-9)
+    assert float(target[0, 40]) == pytest.approx(float(target[0, 42]), abs=1e-12)
+    # Beyond the span: all in the overflow bin. On the edge: half in the overflow bin.
+    assert float(target[1, -1]) == pytest.approx(1.0, abs=1e-12)
+    assert float(target[2, 0]) == pytest.approx(0.5, abs=1e-12)
+
+
+def test_histogram_loss_is_the_cross_entropy_written_out():
+    """As the Gaussian loss test, with HL-Gauss cross-entropies for the two rest positions."""
+    from sb3_toss.bdqn.policies import histogram_target
+
+    model = histogram_model()
+    rng = np.random.default_rng(0)
+    n = 10
+    obs = th.as_tensor(rng.uniform(-1, 1, (n, 6)), dtype=th.float32)
+    actions = th.as_tensor(np.stack([rng.integers(k, size=n) for k in NVEC], 1))
+    released = np.array([1, 1, 1, 1, 1, 1, 1, 0, 1, 1], float)
+    on_shelf = np.array([1, 1, 1, 1, 0, 1, 0, 0, 1, 1], float)
+    dx = np.array([0.01, -0.03, 0.5, 0.0, 0.2, -0.039, 0.0, 0.0, 0.02, 0.0])
+    dy = np.array([0.0, 0.02, 0.0, 0.2, 0.0, -0.01, 0.0, 0.0, 0.029, 0.01])
+    in_slot = np.array([1, 0, 0, 0, 0, 1, 0, 0, 1, 1], float)
+    landing_s = 0.45 + dx
+    data = type("Samples", (), {})()
+    data.observations, data.actions = obs, actions
+    landings = np.column_stack([released, on_shelf, landing_s, dx, dy, in_slot])
+    data.landings = th.as_tensor(landings, dtype=th.float32)
+    q_net = model.q_net
+    with th.no_grad():
+        loss = float(model._landing_loss(data, 0.0))
+        out, prior = q_net.landing_outputs(obs, actions)
+    out, prior = out.double().numpy(), prior.double().numpy()
+
+    def bce(logit, label, weight=1.0):
+        p = 1.0 / (1.0 + np.exp(-logit))
+        return np.mean(-weight * (label * np.log(p) + (1 - label) * np.log(1 - p)))
+
+    def cross_entropy(logits, x, edges):
+        target = histogram_target(th.as_tensor(x), edges.double(), 0.0075).numpy()
+        log_p = logits - logits.max(1, keepdims=True)
+        log_p = log_p - np.log(np.exp(log_p).sum(1, keepdims=True))
+        return (-(target * log_p).sum(1) * on_shelf).sum() / on_shelf.sum()
+
+    near = on_shelf * (np.abs(dx) < 0.04) * (np.abs(dy) < 0.03)
+    expected = (
+        bce(out[:, 0], released)
+        + bce(out[:, 1], on_shelf, released)
+        + cross_entropy(out[:, 2:84], landing_s - prior, q_net.along_edges)
+        + cross_entropy(out[:, 84:116], dy, q_net.across_edges)
+        + bce(out[:, 116], in_slot, near) * n / near.sum()
+    )
+    assert loss == pytest.approx(expected, rel=1e-5)
+
+
+def test_histogram_bin_errors():
+    for bad in (0.0, -0.01, 0.1, True, "1cm"):
+        with pytest.raises(UsageError, match="landing bin="):
+            histogram_model(bin=bad)

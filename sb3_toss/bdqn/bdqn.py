@@ -19,6 +19,7 @@ from sb3_toss.bdqn.policies import (
     BranchingQNetwork,
     MlpPolicy,
     check_multidiscrete,
+    histogram_target,
 )
 from sb3_toss.errors import UsageError
 
@@ -363,13 +364,25 @@ class BranchingDQN(DQN):
         bce = F.binary_cross_entropy_with_logits
         loss = bce(out[:, 0], released) + bce(out[:, 1], on_shelf, weight=released)
         shelf = on_shelf.sum().clamp(min=1.0)
-        for k, error in ((2, landing_s - prior), (4, dy)):
-            log_var = out[:, k + 1].clamp(*LOG_VAR_RANGE)
-            nll = 0.5 * (log_var + (error - out[:, k]) ** 2 / log_var.exp())
-            loss = loss + (nll * on_shelf).sum() / shelf
+        if q_net.landing_bin is not None:
+            # Cross-entropy against each rest position smoothed over 0.75 bins (HL-Gauss).
+            sigma = 0.75 * q_net.landing_bin
+            along, across = q_net.histogram_logits(out)
+            for logits, edges, x in (
+                (along, q_net.along_edges, landing_s - prior),
+                (across, q_net.across_edges, dy),
+            ):
+                target = histogram_target(x, edges, sigma)
+                nll = -(target * F.log_softmax(logits, dim=-1)).sum(dim=-1)
+                loss = loss + (nll * on_shelf).sum() / shelf
+        else:
+            for k, error in ((2, landing_s - prior), (4, dy)):
+                log_var = out[:, k + 1].clamp(*LOG_VAR_RANGE)
+                nll = 0.5 * (log_var + (error - out[:, k]) ** 2 / log_var.exp())
+                loss = loss + (nll * on_shelf).sum() / shelf
         # Upright in the slot is learned from the boxes that came to rest near its centre
         # only, weighted as a full minibatch of them.
-        loss = loss + bce(out[:, 6], in_slot, weight=near) * len(near) / near.sum().clamp(min=1.0)
+        loss = loss + bce(out[:, -1], in_slot, weight=near) * len(near) / near.sum().clamp(min=1.0)
         return loss
 
     def predict(

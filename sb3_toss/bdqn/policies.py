@@ -55,6 +55,10 @@ LANDING_FIELDS = ("released", "on_shelf", "landing_s", "dx", "dy", "in_slot")
 #: ``landing_prior``, if they have one) and across it; logit of resting upright in the slot
 #: when the box comes to rest within the window of its centre
 LANDING_OUTPUTS = 7
+#: Half-widths (m) of the histograms a landing critic with a ``bin`` width predicts: the rest
+#: position along the plane beyond the landing prior, and across the plane. Each histogram
+#: has one overflow bin more on either side for the rest positions outside it.
+HISTOGRAM_SPAN = (0.40, 0.15)
 #: Range the log-variances of a landing critic are clamped to (m^2, as e^x)
 LOG_VAR_RANGE = (-12.0, 4.0)
 
@@ -130,12 +134,13 @@ def dueling_aggregate(
 
 def _check_landing(
     landing: Any, head: str, search_starts: Any, n_critics: int, anchors: int
-) -> tuple[float, float]:
-    """The window of a ``landing`` spec (``(0, 0)`` without one), or a clear error."""
+) -> tuple[tuple[float, float], float | None]:
+    """The window and histogram bin width of a ``landing`` spec (``(0, 0)`` and ``None``
+    without one; ``None`` bin: Gaussian rest positions), or a clear error."""
     if landing is None:
-        return 0.0, 0.0
-    if not isinstance(landing, dict) or not set(landing) <= {"window"}:
-        raise UsageError(f"landing={landing!r}: expected {{'window': [along, across]}}")
+        return (0.0, 0.0), None
+    if not isinstance(landing, dict) or not set(landing) <= {"window", "bin"}:
+        raise UsageError(f"landing={landing!r}: expected {{'window': [along, across], 'bin': m}}")
     if head != "critic" or search_starts is None or int(n_critics) != 1 or int(anchors):
         raise UsageError(
             f"landing={landing!r} needs head='critic' with search_starts (they read the "
@@ -145,12 +150,39 @@ def _check_landing(
     if (
         not isinstance(window, (list, tuple))
         or len(window) != 2
-        or not all(
-            isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in window
-        )
+        or not all(_positive(w) for w in window)
     ):
         raise UsageError(f"landing window={window!r}: expected two positive distances in m")
-    return float(window[0]), float(window[1])
+    width = landing.get("bin")
+    if width is not None and not (_positive(width) and width <= min(HISTOGRAM_SPAN) / 2):
+        raise UsageError(
+            f"landing bin={width!r}: expected None or a bin width in m, above 0 and at most "
+            f"{min(HISTOGRAM_SPAN) / 2}"
+        )
+    return (float(window[0]), float(window[1])), None if width is None else float(width)
+
+
+def _positive(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0
+
+
+def _window_mass(logits: th.Tensor, edges: th.Tensor, lo: th.Tensor, hi: th.Tensor) -> th.Tensor:
+    """Probability of the interval ``[lo, hi]`` under a histogram: softmax of ``logits``
+    (``(..., len(edges) + 1)``, an overflow bin at either end) over bins with ``edges``, each
+    bin's mass spread evenly over it; the overflow bins count for nothing."""
+    inner = th.softmax(logits, dim=-1)[..., 1:-1]
+    left, right = edges[:-1], edges[1:]
+    overlap = th.minimum(right, hi.unsqueeze(-1)) - th.maximum(left, lo.unsqueeze(-1))
+    return (inner * overlap.clamp(min=0.0) / (right - left)).sum(dim=-1)
+
+
+def histogram_target(x: th.Tensor, edges: th.Tensor, sigma: float) -> th.Tensor:
+    """The histogram (with its two overflow bins) of a Gaussian of std ``sigma`` at each ``x``:
+    the cross-entropy target of a histogram density (HL-Gauss; Imani and White 2018,
+    "Improving Regression Performance with Distributional Losses")."""
+    cdf = _normal_cdf((edges - x.unsqueeze(-1)) / sigma)
+    zero, one = cdf.new_zeros(cdf.shape[:-1] + (1,)), cdf.new_ones(cdf.shape[:-1] + (1,))
+    return th.diff(th.cat([zero, cdf, one], dim=-1), dim=-1)
 
 
 #: Landing errors (m) along and across the plane within which a landing critic counts a box
@@ -251,7 +283,7 @@ class BranchingQNetwork(BasePolicy):
         landing: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
-        window = _check_landing(landing, head, search_starts, n_critics, anchors)
+        window, bin_width = _check_landing(landing, head, search_starts, n_critics, anchors)
         if search_starts is not None and head != "critic":
             raise UsageError(f"search_starts={search_starts!r} needs head='critic'")
         if (act_candidates is not None and int(act_candidates) < 1) or (
@@ -308,6 +340,16 @@ class BranchingQNetwork(BasePolicy):
         self.starts_in_training = bool(starts_in_training)
         self.landing = dict(landing) if landing is not None else None
         self.landing_window = window
+        self.landing_bin = bin_width
+        n_landing = LANDING_OUTPUTS
+        if bin_width is not None:
+            # Edges of the two histograms, and their outputs: release, shelf, the bins along
+            # (with the overflow bins), the bins across, upright in the slot.
+            for name, span in zip(("along_edges", "across_edges"), HISTOGRAM_SPAN, strict=True):
+                n = round(2 * span / bin_width)
+                self.register_buffer(name, th.linspace(-span, span, n + 1), persistent=False)
+            self.n_along = len(self.along_edges) + 1
+            n_landing = 3 + self.n_along + len(self.across_edges) + 1
         features = make_action_features(action_features) if action_features else None
         self.features_module = features
 
@@ -327,7 +369,7 @@ class BranchingQNetwork(BasePolicy):
         last_dim = net_arch[-1] if len(net_arch) > 0 else torso_in
         self.latent_dim = last_dim
         if head == "critic":
-            self.heads = nn.Linear(last_dim, LANDING_OUTPUTS if landing is not None else 1)
+            self.heads = nn.Linear(last_dim, n_landing if landing is not None else 1)
             # More critics, each with its own torso: the search maximises their minimum.
             self.more_critics = nn.ModuleList(
                 nn.Sequential(*create_mlp(torso_in, 1, net_arch, activation_fn))
@@ -503,22 +545,38 @@ class BranchingQNetwork(BasePolicy):
         """
         A landing critic's value: the probability that the box is released, stays on the
         shelf, comes to rest within ``window`` of the target along and across the plane (the
-        two errors Gaussian and independent) and rests upright in the slot there.
+        two errors independent; Gaussian, or histograms with a ``bin``) and rests upright in
+        the slot there.
 
-        :param out: raw outputs, shape ``(..., 7)``
+        :param out: raw outputs, shape ``(..., n_outputs)``
         :param target: the target's distance along the plane (m), broadcastable to ``out[..., 0]``
         :param prior: the landing prior (m), shape of ``out[..., 0]``
         """
         wx, wy = self.landing_window
-        mu_s = prior + out[..., 2]
-        sd_s = th.exp(0.5 * out[..., 3].clamp(*LOG_VAR_RANGE))
-        mu_y = out[..., 4]
-        sd_y = th.exp(0.5 * out[..., 5].clamp(*LOG_VAR_RANGE))
-        p_s = _normal_cdf((target + wx - mu_s) / sd_s) - _normal_cdf((target - wx - mu_s) / sd_s)
-        p_y = _normal_cdf((wy - mu_y) / sd_y) - _normal_cdf((-wy - mu_y) / sd_y)
+        if self.landing_bin is not None:
+            along, across = self.histogram_logits(out)
+            offset = (target - prior).expand_as(prior)
+            p_s = _window_mass(along, self.along_edges, offset - wx, offset + wx)
+            p_y = _window_mass(
+                across, self.across_edges, th.full_like(prior, -wy), th.full_like(prior, wy)
+            )
+        else:
+            mu_s = prior + out[..., 2]
+            sd_s = th.exp(0.5 * out[..., 3].clamp(*LOG_VAR_RANGE))
+            mu_y = out[..., 4]
+            sd_y = th.exp(0.5 * out[..., 5].clamp(*LOG_VAR_RANGE))
+            p_s = _normal_cdf((target + wx - mu_s) / sd_s) - _normal_cdf(
+                (target - wx - mu_s) / sd_s
+            )
+            p_y = _normal_cdf((wy - mu_y) / sd_y) - _normal_cdf((-wy - mu_y) / sd_y)
         return (
-            th.sigmoid(out[..., 0]) * th.sigmoid(out[..., 1]) * p_s * p_y * th.sigmoid(out[..., 6])
+            th.sigmoid(out[..., 0]) * th.sigmoid(out[..., 1]) * p_s * p_y * th.sigmoid(out[..., -1])
         )
+
+    def histogram_logits(self, out: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """A histogram landing critic's logits of the rest position along the plane (beyond
+        the landing prior) and across it, each with its overflow bins."""
+        return out[..., 2 : 2 + self.n_along], out[..., 2 + self.n_along : -1]
 
     def _search(
         self,
