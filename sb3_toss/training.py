@@ -77,7 +77,7 @@ _FLOATS = (
     "exploration_fraction", "local_noise",
 )  # fmt: skip
 _STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
-_BOOLS = ("paper_state", "dueling", "aimed_search", "aimed_training")
+_BOOLS = ("paper_state", "neighbours", "dueling", "aimed_search", "aimed_training")
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
 # room to spare; a buffer that would take more than half the machine's memory is refused.
 _BYTES_PER_TRANSITION = 256
@@ -152,7 +152,13 @@ class TrainConfig:
     :param seed: seed of the envs, the sampler and the network
     :param paper_state: the paper's exact 4-value observation with one fixed target
     :param cpattern: train in this C-pattern only (a label such as ``"C1F1M0"``); ``None``:
-        a C-pattern drawn uniformly from the 12 for every episode
+        see ``neighbours``
+    :param neighbours: main-stage tosses among movable neighbours too: a C-pattern drawn
+        uniformly from the 12 for every episode. Default ``False``: no movable neighbour, the
+        slot drawn uniformly from the 20 (C1F1M0, C2F2M0 or C3F3M0 by its walls): the
+        tosser cannot see its neighbours, and learns the toss far better without them
+        (``benchmarks/online_learners.py``, ``landing-empty``). The prior-knowledge stage,
+        whose reward is for avoiding the objects around the slot, always has them
     :param arm: the toss's robot: ``"hand"`` (the fast toss) or ``"full"`` (the full arm)
     :param reward: main-stage reward (paper eqs. 2-5); the prior stage uses its thresholds
         with ``mode="prior"``
@@ -207,6 +213,7 @@ class TrainConfig:
     seed: int = 0
     paper_state: bool = False
     cpattern: str | None = None
+    neighbours: bool = False
     arm: str = "hand"
     reward: RewardConfig = field(default_factory=RewardConfig)
     learning_rate: float = 1e-3
@@ -401,6 +408,8 @@ def env_kwargs(config: TrainConfig, stage: str) -> dict[str, Any]:
         "size_mm": config.size_mm,
         "paper_state": config.paper_state,
         "cpattern": config.cpattern,
+        # A fixed C-pattern says what is around the slot already.
+        "neighbours": config.neighbours or stage == "prior" or config.cpattern is not None,
         "arm": config.arm,
         "reward_config": replace(config.reward, mode="prior" if stage == "prior" else "main"),
         "episode_length": config.episode_length,

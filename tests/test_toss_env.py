@@ -309,6 +309,29 @@ def test_slot_option_alone_picks_a_pattern_of_that_slot(env):
         assert info["cpattern"].startswith(("C3F3", "C4F3", "C5F3"))
 
 
+def test_no_neighbours_draws_every_slot_with_walls_only(monkeypatch):
+    from sb3_toss.envs.toss_env import TossEnv
+
+    env = TossEnv(neighbours=False)
+    seen = _capture_neighbourhood(monkeypatch)
+    slots, patterns = set(), set()
+    env.reset(seed=0)
+    for _ in range(200):
+        _, info = env.reset()
+        slots.add(info["slot"])
+        patterns.add(info["cpattern"])
+    assert len(slots) == 20 and patterns == {"C1F1M0", "C2F2M0", "C3F3M0"}
+    env.step(env.action_space.sample())
+    assert seen["neighbours"] == {}
+    # An explicit C-pattern in reset still gets its neighbours.
+    _, info = env.reset(options={"cpattern": "C4F1M3"})
+    env.step(env.action_space.sample())
+    assert info["cpattern"] == "C4F1M3" and len(seen["neighbours"]) == 3
+    env.close()
+    with pytest.raises(ValueError, match="cpattern='C1F1M0' and neighbours=False"):
+        TossEnv(cpattern="C1F1M0", neighbours=False)
+
+
 def test_cpattern_and_slot_together(env):
     _, info = env.reset(seed=0, options={"cpattern": "C3F2M1", "slot": (0, 2)})
     assert info == {"cpattern": "C3F2M1", "slot": (0, 2)}

@@ -287,6 +287,8 @@ def test_short_training_beats_random(tmp_path):
         (["--paper-learner"], {"head": "branching", "gamma": 0.8, "relabel": 0.0}),
         (["--paper-learner", "--head", "critic"], {"head": "critic", "gamma": 0.8}),
         (["--paper-state", "--cpattern", "C1F1M0"], {"relabel": 0.0, "cpattern": "C1F1M0"}),
+        ([], {"neighbours": False}),
+        (["--neighbours"], {"neighbours": True}),
     ],
 )
 def test_train_flags_set_the_learner(argv, expected, tmp_path):
@@ -411,3 +413,15 @@ def test_the_paper_learner_config_passes_branching_dqns_own_defaults():
     # ... and the run defaults differ from them only where the docs say they do.
     changed = {k for k, v in TrainConfig().algo_kwargs().items() if v != defaults[k].default}
     assert changed == {"gamma", "exploration_fraction", "branch_exploration"}
+
+
+def test_main_stage_without_movable_neighbours_by_default():
+    from sb3_toss.training import TrainConfig, env_kwargs
+
+    config = TrainConfig()
+    assert env_kwargs(config, "main")["neighbours"] is False
+    # The prior stage rewards avoiding the objects around the slot: it keeps them, and so
+    # does a run in one C-pattern or with neighbours asked for.
+    assert env_kwargs(config, "prior")["neighbours"] is True
+    assert env_kwargs(replace(config, cpattern="C3F1M2"), "main")["neighbours"] is True
+    assert env_kwargs(replace(config, neighbours=True), "main")["neighbours"] is True

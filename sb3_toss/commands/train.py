@@ -46,7 +46,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--cpattern",
         default=None,
-        help="train in this C-pattern only, e.g. C1F1M0 (default: all 12, drawn per episode)",
+        help="train in this C-pattern only, e.g. C1F1M0 (default: see --neighbours)",
+    )
+    p.add_argument(
+        "--neighbours",
+        action="store_true",
+        default=None,
+        help="main-stage tosses among movable neighbours too, a C-pattern drawn from the 12 "
+        "per episode (default: no movable neighbour around the slot)",
     )
     p.add_argument(
         "--head",
@@ -131,7 +138,7 @@ def _parse_sets(items: list[str]) -> dict:
 # Flags that choose what a run trains: a resumed run has them in its config already.
 _RUN_FLAGS = (
     "object", "size", "episodes", "prior_episodes", "n_envs", "seed", "paper_state",
-    "cpattern", "head", "arm", "config", "run_dir", "set", "save_freq",
+    "cpattern", "neighbours", "head", "arm", "config", "run_dir", "set", "save_freq",
 )  # fmt: skip
 
 
@@ -176,6 +183,8 @@ def _config(args: argparse.Namespace):
         changes["head"] = args.head
     if args.cpattern is not None:
         changes["cpattern"] = args.cpattern
+    if args.neighbours:
+        changes["neighbours"] = True
     if args.arm is not None:
         changes["arm"] = args.arm
     if args.save_freq is not None:
