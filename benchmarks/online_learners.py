@@ -168,8 +168,12 @@ VARIANTS["critic-physics-achieved"] = VARIANTS["critic-physics"]
 VARIANTS["critic-physics-achieved-all"] = VARIANTS["critic-physics"]
 #: Variants trained on other tosses than Toss-v0's default: ``landing-empty`` never has a
 #: movable neighbour around the slot (``TossEnv(neighbours=False)``), as it is scored
-TRAIN_ENV = {"landing-empty": {"neighbours": False}}
+TRAIN_ENV = {"landing-empty": {"neighbours": False}, "landing-empty-hist": {"neighbours": False}}
 VARIANTS["landing-empty"] = VARIANTS["landing"]
+#: ... with histograms of the rest positions instead of Gaussians (1 cm bins)
+HIST = {**LANDING, "policy_kwargs": {**LANDING["policy_kwargs"], "landing": {"bin": 0.01}}}
+VARIANTS["landing-empty-hist"] = (HIST, 0.0)
+VARIANTS["landing-hist"] = (HIST, 0.0)
 
 
 class ScoreAt(BaseCallback):
