@@ -168,7 +168,14 @@ VARIANTS["critic-physics-achieved"] = VARIANTS["critic-physics"]
 VARIANTS["critic-physics-achieved-all"] = VARIANTS["critic-physics"]
 #: Variants trained on other tosses than Toss-v0's default: ``landing-empty`` never has a
 #: movable neighbour around the slot (``TossEnv(neighbours=False)``), as it is scored
-TRAIN_ENV = {"landing-empty": {"neighbours": False}, "landing-empty-hist": {"neighbours": False}}
+TRAIN_ENV = {
+    "landing-empty": {"neighbours": False},
+    "landing-empty-hist": {"neighbours": False},
+    # ... nor next to it, but the slots further away filled at random as the determinator's
+    # scenes are (boxes the flight and the slide can meet)
+    "landing-fill": {"neighbours": False, "fill": 0.5},
+}
+VARIANTS["landing-fill"] = VARIANTS["landing"]
 VARIANTS["landing-empty"] = VARIANTS["landing"]
 #: ... with histograms of the rest positions instead of Gaussians (1 cm bins)
 HIST = {**LANDING, "policy_kwargs": {**LANDING["policy_kwargs"], "landing": {"bin": 0.01}}}
@@ -250,6 +257,29 @@ def score(model: BranchingDQN, args: argparse.Namespace, seed: int) -> tuple[flo
     return float(rows.mean()), rows.round(3).tolist()
 
 
+def pt_table(model: BranchingDQN, args: argparse.Namespace, seed: int) -> dict:
+    """PT success per C-pattern in the task determinator's scenes (``sb3-toss pt-table``'s:
+    the other slots filled at random), its mean over the three with no movable neighbour,
+    and its rank correlation with the paper's Table I."""
+    from sb3_toss.envs.arrangement import Simulator, Tosser, evaluation_set
+    from sb3_toss.objects import get_object
+    from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
+
+    obj = get_object(args.object)
+    sim = Simulator(obj, Tosser({obj.name: model}), "hand")
+    rates = {}
+    for pattern in ALL_CPATTERNS:
+        envs = evaluation_set(obj, per_pattern=args.pt_trials, seed=7 + seed, patterns=[pattern])
+        rates[pattern.name] = sum(sim(env, "PT", 0).in_slot for env in envs) / len(envs)
+    sim.close()
+    paper = {p.name: v for p, v in paper_table().items() if v is not None}
+    rho = spearman([rates[n] for n in paper], list(paper.values()))
+    open_mean = sum(rates[n] for n in ("C1F1M0", "C2F2M0", "C3F3M0")) / 3
+    return {"pt": {k: round(v, 3) for k, v in rates.items()}, "pt_m0": round(open_mean, 3)} | {
+        "spearman": round(rho, 3)
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("--setting", choices=("paper", "target"), default="target")
@@ -263,11 +293,17 @@ def main() -> None:
         "--score-at", type=int, nargs="*", default=[], help="also score at these timesteps"
     )
     parser.add_argument(
+        "--pt-trials",
+        type=int,
+        default=0,
+        help="also PT tosses per C-pattern in the determinator's scenes (target setting)",
+    )
+    parser.add_argument(
         "--save-dir", default=None, help="keep every trained model as <dir>/<variant>-s<seed>.zip"
     )
     args = parser.parse_args()
-    if min(args.steps, args.eval, args.per_slot) < 1:
-        parser.error("--steps, --eval and --per-slot must be at least 1")
+    if min(args.steps, args.eval, args.per_slot) < 1 or args.pt_trials < 0:
+        parser.error("--steps, --eval and --per-slot must be at least 1, --pt-trials >= 0")
     th.set_num_threads(1)  # small networks; and two of these may share a machine's cores
     for variant in args.variants:
         for seed in args.seeds:
@@ -278,6 +314,9 @@ def main() -> None:
             if args.save_dir:
                 model.save(f"{args.save_dir}/{variant}-s{seed}.zip")
             rate, rows = score(model, args, seed)
+            extra = (
+                pt_table(model, args, seed) if args.pt_trials and args.setting == "target" else {}
+            )
             for steps, at_rate, at_rows in curve.curve:
                 print(
                     json.dumps(
@@ -297,6 +336,7 @@ def main() -> None:
                         "rows": rows,
                         "train_s": round(elapsed),
                     }
+                    | extra
                 ),
                 flush=True,
             )

@@ -123,6 +123,8 @@ class TossEnv(gym.Env):
     :param cpattern: always use this C-pattern (label) instead of a random mix
     :param neighbours: ``False``: never a movable neighbour; the slot is drawn uniformly from
         the 20 and its C-pattern follows from its walls (C1F1M0, C2F2M0 or C3F3M0)
+    :param fill: probability that each slot not next to the target holds a box (boxes a toss
+        can meet on its way, as in the task determinator's scenes; 0: only the neighbours)
     :param reward_config: reward weights and thresholds
     :param episode_length: tosses per episode (truncation), 30 in the paper
     :param render_mode: ``None``, ``"rgb_array"`` (the scene after the last toss) or
@@ -145,6 +147,7 @@ class TossEnv(gym.Env):
         target_slot: tuple[int, int] | None = None,
         cpattern: str | None = None,
         neighbours: bool = True,
+        fill: float = 0.0,
         reward_config: RewardConfig | None = None,
         episode_length: int = 30,
         render_mode: str | None = None,
@@ -167,8 +170,11 @@ class TossEnv(gym.Env):
         if cpattern is not None and not neighbours:
             raise UsageError(f"cpattern={cpattern!r} and neighbours=False: choose one")
         self.neighbours = bool(neighbours)
-        # Only the target's four neighbours are ever in the container.
-        self.world = World(self.obj, arm=arm, max_boxes=4)
+        if isinstance(fill, bool) or not isinstance(fill, (int, float)) or not 0.0 <= fill <= 1.0:
+            raise UsageError(f"fill={fill!r} must be a probability in [0, 1]")
+        self.fill = float(fill)
+        # Without fill only the target's four neighbours are ever in the container.
+        self.world = World(self.obj, arm=arm, max_boxes=4 if self.fill == 0.0 else None)
         grid = self.world.grid
         self.target_slot = tuple(target_slot) if target_slot is not None else None
         if self.paper_state and self.target_slot is None:
@@ -225,6 +231,11 @@ class TossEnv(gym.Env):
         ]
         for i in rng.choice(len(free_sides), size=pattern.n_movable, replace=False):
             occ[free_sides[int(i)]] = True
+        if self.fill > 0.0:
+            # Every slot beyond the target's four sides, at random; the C-pattern is unchanged.
+            (r0, c0), (rows, cols) = slot, occ.shape
+            far = np.abs(np.arange(rows)[:, None] - r0) + np.abs(np.arange(cols)[None, :] - c0) > 1
+            occ |= far & (rng.random((rows, cols)) < self.fill)
         assert classify_slot(occ, *slot) == pattern
         self._slot, self._pattern, self._occupancy = slot, pattern, occ
 

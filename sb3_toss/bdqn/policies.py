@@ -253,7 +253,10 @@ class BranchingQNetwork(BasePolicy):
         (:meth:`success`), trained on the tosses' landings (:data:`LANDING_FIELDS`, from a
         replay buffer whose samples carry them, such as
         :class:`~sb3_toss.envs.landing.LandingReplayBuffer`). Needs ``search_starts``, which
-        read the target's distance from the observation
+        read the target's distance from the observation. The rest positions along and across
+        the plane are Gaussians, or with ``{"bin": width}`` histograms of that bin width (m)
+        over :data:`HISTOGRAM_SPAN`, trained by cross-entropy (HL-Gauss), which can take any
+        shape: bounces that end short or long of the slot
     """
 
     action_space: spaces.MultiDiscrete
