@@ -332,6 +332,25 @@ def test_no_neighbours_draws_every_slot_with_walls_only(monkeypatch):
         TossEnv(cpattern="C1F1M0", neighbours=False)
 
 
+def test_fill_puts_boxes_beyond_the_targets_sides_only(monkeypatch):
+    from sb3_toss.envs.toss_env import TossEnv
+
+    env = TossEnv(neighbours=False, fill=1.0)
+    seen = _capture_neighbourhood(monkeypatch)
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        env.step(env.action_space.sample())
+        (r, c), occupied = info["slot"], set(seen["neighbours"])
+        far = {(i, j) for i in range(4) for j in range(5) if abs(i - r) + abs(j - c) > 1}
+        # Every slot beyond the target's four sides holds a box; the sides stay free, so the
+        # C-pattern is the walls' alone.
+        assert occupied == far and info["cpattern"].endswith("M0")
+    env.close()
+    for bad in (-0.1, 1.5, True, "half"):
+        with pytest.raises(ValueError, match="fill=.* must be a probability"):
+            TossEnv(fill=bad)
+
+
 def test_cpattern_and_slot_together(env):
     _, info = env.reset(seed=0, options={"cpattern": "C3F2M1", "slot": (0, 2)})
     assert info == {"cpattern": "C3F2M1", "slot": (0, 2)}
