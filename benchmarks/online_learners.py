@@ -15,6 +15,8 @@ Usage::
         --variants critic-joint critic-joint-gamma critic
     python benchmarks/online_learners.py --setting target --steps 20000 --seeds 0 1 \\
         --variants critic critic-no-relabel
+    python benchmarks/online_learners.py --models runs/models/landing-s0.zip --seeds 0 \\
+        --pt-trials 20
 """
 
 import argparse
@@ -176,6 +178,9 @@ TRAIN_ENV = {
     "landing-fill": {"neighbours": False, "fill": 0.5},
 }
 VARIANTS["landing-fill"] = VARIANTS["landing"]
+#: ... with epsilon reaching its floor after a quarter of the run instead of half
+TRAIN_ENV["landing-empty-ef25"] = {"neighbours": False}
+VARIANTS["landing-empty-ef25"] = ({**LANDING, "exploration_fraction": 0.25}, 0.0)
 VARIANTS["landing-empty"] = VARIANTS["landing"]
 #: ... with histograms of the rest positions instead of Gaussians (1 cm bins)
 HIST = {**LANDING, "policy_kwargs": {**LANDING["policy_kwargs"], "landing": {"bin": 0.01}}}
@@ -259,8 +264,8 @@ def score(model: BranchingDQN, args: argparse.Namespace, seed: int) -> tuple[flo
 
 def pt_table(model: BranchingDQN, args: argparse.Namespace, seed: int) -> dict:
     """PT success per C-pattern in the task determinator's scenes (``sb3-toss pt-table``'s:
-    the other slots filled at random), its mean over the three with no movable neighbour,
-    and its rank correlation with the paper's Table I."""
+    the other slots filled at random), its mean over the three with no movable neighbour
+    and over all 12, and its rank correlation with the paper's Table I."""
     from sb3_toss.envs.arrangement import Simulator, Tosser, evaluation_set
     from sb3_toss.objects import get_object
     from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
@@ -275,8 +280,10 @@ def pt_table(model: BranchingDQN, args: argparse.Namespace, seed: int) -> dict:
     paper = {p.name: v for p, v in paper_table().items() if v is not None}
     rho = spearman([rates[n] for n in paper], list(paper.values()))
     open_mean = sum(rates[n] for n in ("C1F1M0", "C2F2M0", "C3F3M0")) / 3
+    mean = sum(rates.values()) / len(rates)
     return {"pt": {k: round(v, 3) for k, v in rates.items()}, "pt_m0": round(open_mean, 3)} | {
-        "spearman": round(rho, 3)
+        "pt_mean": round(mean, 3),
+        "spearman": round(rho, 3),
     }
 
 
@@ -299,12 +306,31 @@ def main() -> None:
         help="also PT tosses per C-pattern in the determinator's scenes (target setting)",
     )
     parser.add_argument(
+        "--models",
+        nargs="+",
+        default=None,
+        help="score these saved models (target setting) instead of training, with --seeds",
+    )
+    parser.add_argument(
         "--save-dir", default=None, help="keep every trained model as <dir>/<variant>-s<seed>.zip"
     )
     args = parser.parse_args()
     if min(args.steps, args.eval, args.per_slot) < 1 or args.pt_trials < 0:
         parser.error("--steps, --eval and --per-slot must be at least 1, --pt-trials >= 0")
     th.set_num_threads(1)  # small networks; and two of these may share a machine's cores
+    if args.models:
+        # Saved models scored as trained ones are, each with the seed beside it.
+        if len(args.models) != len(args.seeds):
+            parser.error(f"--models: {len(args.models)} models need as many --seeds")
+        from sb3_toss.models import load_toss_model
+
+        for path, seed in zip(args.models, args.seeds, strict=True):
+            model = load_toss_model(path)
+            rate, rows = score(model, args, seed)
+            extra = pt_table(model, args, seed) if args.pt_trials else {}
+            record = {"model": path, "seed": seed, "in_slot": round(rate, 3), "rows": rows}
+            print(json.dumps(record | extra), flush=True)
+        return
     for variant in args.variants:
         for seed in args.seeds:
             t0 = time.perf_counter()
