@@ -74,7 +74,7 @@ _INTS = (
 )  # fmt: skip
 _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
-    "exploration_fraction", "local_noise",
+    "exploration_fraction", "local_noise", "fill",
 )  # fmt: skip
 _STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
 _BOOLS = ("paper_state", "neighbours", "dueling", "aimed_search", "aimed_training")
@@ -159,6 +159,10 @@ class TrainConfig:
         tosser cannot see its neighbours, and learns the toss far better without them
         (``benchmarks/online_learners.py``, ``landing-empty``). The prior-knowledge stage,
         whose reward is for avoiding the objects around the slot, always has them
+    :param fill: probability that each slot beyond the target's four sides holds a box in
+        both stages (``TossEnv(fill=...)``; default 0: none). The task determinator's scenes
+        fill half of them; training among them (0.5) tosses better there and worse in an
+        empty container (``landing-fill``)
     :param arm: the toss's robot: ``"hand"`` (the fast toss) or ``"full"`` (the full arm)
     :param reward: main-stage reward (paper eqs. 2-5); the prior stage uses its thresholds
         with ``mode="prior"``
@@ -214,6 +218,7 @@ class TrainConfig:
     paper_state: bool = False
     cpattern: str | None = None
     neighbours: bool = False
+    fill: float = 0.0
     arm: str = "hand"
     reward: RewardConfig = field(default_factory=RewardConfig)
     learning_rate: float = 1e-3
@@ -332,6 +337,8 @@ class TrainConfig:
             raise UsageError(f"learning_rate={self.learning_rate} must be in (0, 1)")
         if not 0.0 <= self.gamma <= 1.0:
             raise UsageError(f"gamma={self.gamma} must be in [0, 1]")
+        if not 0.0 <= self.fill <= 1.0:
+            raise UsageError(f"fill={self.fill} must be a probability in [0, 1]")
         if not 0.0 < self.exploration_fraction <= 1.0:
             raise UsageError(f"exploration_fraction={self.exploration_fraction} must be in (0, 1]")
         if not 0.0 <= self.exploration_final_eps <= self.exploration_initial_eps <= 1.0:
@@ -410,6 +417,7 @@ def env_kwargs(config: TrainConfig, stage: str) -> dict[str, Any]:
         "cpattern": config.cpattern,
         # A fixed C-pattern says what is around the slot already.
         "neighbours": config.neighbours or stage == "prior" or config.cpattern is not None,
+        "fill": config.fill,
         "arm": config.arm,
         "reward_config": replace(config.reward, mode="prior" if stage == "prior" else "main"),
         "episode_length": config.episode_length,

@@ -73,6 +73,9 @@ def test_config_round_trip(tmp_path):
         ({"relabel_ratio": 0.5, "paper_state": True}, "paper_state=False"),
         ({"cpattern": "C9F9M9"}, "unknown C-pattern 'C9F9M9'"),
         ({"cpattern": "C2F2M0", "paper_state": True}, "has walls"),
+        ({"fill": 1.5}, "fill=1.5 must be a probability"),
+        ({"fill": "half"}, "fill='half' must be a finite number"),
+        ({"neighbours": "no"}, "neighbours='no' must be true or false"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):
@@ -425,3 +428,5 @@ def test_main_stage_without_movable_neighbours_by_default():
     assert env_kwargs(config, "prior")["neighbours"] is True
     assert env_kwargs(replace(config, cpattern="C3F1M2"), "main")["neighbours"] is True
     assert env_kwargs(replace(config, neighbours=True), "main")["neighbours"] is True
+    assert env_kwargs(config, "main")["fill"] == 0.0
+    assert env_kwargs(replace(config, fill=0.5), "prior")["fill"] == 0.5
