@@ -352,7 +352,7 @@ class BranchingQNetwork(BasePolicy):
                 n = round(2 * span / bin_width)
                 self.register_buffer(name, th.linspace(-span, span, n + 1), persistent=False)
             self.n_along = len(self.along_edges) + 1
-            n_landing = 3 + self.n_along + len(self.across_edges) + 1
+            n_landing = 2 + self.n_along + (len(self.across_edges) + 1) + 1
         features = make_action_features(action_features) if action_features else None
         self.features_module = features
 
