@@ -181,6 +181,10 @@ VARIANTS["landing-fill"] = VARIANTS["landing"]
 #: ... with epsilon reaching its floor after a quarter of the run instead of half
 TRAIN_ENV["landing-empty-ef25"] = {"neighbours": False}
 VARIANTS["landing-empty-ef25"] = ({**LANDING, "exploration_fraction": 0.25}, 0.0)
+#: ... an ensemble of three landing critics, the search maximising their mean success
+TRAIN_ENV["landing-empty-ens3"] = {"neighbours": False}
+ENSEMBLE = {**LANDING["policy_kwargs"], "n_critics": 3}
+VARIANTS["landing-empty-ens3"] = ({**LANDING, "policy_kwargs": ENSEMBLE}, 0.0)
 VARIANTS["landing-empty"] = VARIANTS["landing"]
 #: ... with histograms of the rest positions instead of Gaussians (1 cm bins)
 HIST = {**LANDING, "policy_kwargs": {**LANDING["policy_kwargs"], "landing": {"bin": 0.01}}}

@@ -181,7 +181,7 @@ def test_landing_critic_refuses_what_it_cannot_use():
         BranchingDQN("MlpPolicy", env, device="cpu", policy_kwargs=landing_kwargs())
     for bad, message in [
         ({"search_starts": None}, "needs head='critic' with search_starts"),
-        ({"n_critics": 2}, "one critic"),
+        ({"anchors": 16}, "and no anchors"),
         ({"landing": {"window": [0.04]}}, "window=\\[0.04\\]"),
         ({"landing": {"width": 1}}, "expected {'window'"),
         ({"landing": {"window": [0.04, -0.1]}}, "two positive distances"),
@@ -368,3 +368,47 @@ def test_histogram_bin_errors():
     for bad in (0.0, -0.01, 0.1, True, "1cm"):
         with pytest.raises(UsageError, match="landing bin="):
             histogram_model(bin=bad)
+
+
+def test_an_ensemble_acts_on_its_members_mean_and_learns_each():
+    model = BranchingDQN(
+        "MlpPolicy",
+        gym.make("sb3_toss/Toss-v0"),
+        device="cpu",
+        seed=2,
+        replay_buffer_class=LandingReplayBuffer,
+        policy_kwargs=landing_kwargs(n_critics=3),
+    )
+    q_net = model.q_net
+    rng = np.random.default_rng(1)
+    obs = th.as_tensor(rng.uniform(-1, 1, (5, 6)), dtype=th.float32)
+    actions = th.as_tensor(np.stack([rng.integers(k, size=5) for k in NVEC], 1))
+    with th.no_grad():
+        features = q_net.extract_features(obs, q_net.features_extractor)
+        target = q_net.starts_module.target_distance(features)
+        members = []
+        for k in range(3):
+            out, prior = q_net.landing_outputs(obs, actions, k)
+            members.append(q_net.success(out, target, prior))
+        value = q_net.critic_values(obs, actions)
+    # Three members with their own weights, and the value is their mean.
+    assert not th.allclose(members[0], members[1])
+    np.testing.assert_allclose(value.numpy(), th.stack(members).mean(0).numpy(), rtol=1e-5)
+    # The loss is the sum of the members' own.
+    released = np.ones(5)
+    landings = np.column_stack(
+        [released, released, 0.45 + 0.01 * np.arange(5), 0.01 * np.arange(5), np.zeros(5), released]
+    )
+    data = type("Samples", (), {})()
+    data.observations, data.actions = obs, actions
+    data.landings = th.as_tensor(landings, dtype=th.float32)
+    with th.no_grad():
+        total = float(model._landing_loss(data, 0.0))
+        each = [
+            float(
+                model._member_landing_loss(*q_net.landing_outputs(obs, actions, k), data.landings)
+            )
+            for k in range(3)
+        ]
+    assert total == pytest.approx(sum(each), rel=1e-6)
+    assert len(set(each)) == 3

@@ -357,7 +357,19 @@ class BranchingDQN(DQN):
             raise UsageError(_NEEDS_LANDINGS)
         q_net = self.q_net
         indices = data.actions.long() - q_net.action_start
-        out, prior = q_net.landing_outputs(data.observations, indices)
+        # An ensemble's members each learn the same landings: the sum of their losses.
+        return sum(
+            self._member_landing_loss(
+                *q_net.landing_outputs(data.observations, indices, k), landings
+            )
+            for k in range(q_net.n_critics)
+        )
+
+    def _member_landing_loss(
+        self, out: th.Tensor, prior: th.Tensor, landings: th.Tensor
+    ) -> th.Tensor:
+        """One landing critic's negative log-likelihood of the minibatch's landings."""
+        q_net = self.q_net
         released, on_shelf, landing_s, dx, dy, in_slot = landings.unbind(dim=1)
         wx, wy = q_net.landing_window
         near = on_shelf * (dx.abs() < wx) * (dy.abs() < wy)

@@ -141,10 +141,10 @@ def _check_landing(
         return (0.0, 0.0), None
     if not isinstance(landing, dict) or not set(landing) <= {"window", "bin"}:
         raise UsageError(f"landing={landing!r}: expected {{'window': [along, across], 'bin': m}}")
-    if head != "critic" or search_starts is None or int(n_critics) != 1 or int(anchors):
+    if head != "critic" or search_starts is None or int(anchors):
         raise UsageError(
             f"landing={landing!r} needs head='critic' with search_starts (they read the "
-            "target), one critic and no anchors"
+            "target) and no anchors"
         )
     window = landing.get("window", DEFAULT_LANDING_WINDOW)
     if (
@@ -239,7 +239,9 @@ class BranchingQNetwork(BasePolicy):
         greedy actions and the TD target's), not only when acting
     :param sweeps: Rounds of coordinate ascent after the sampled start
     :param n_critics: Critics, each with its own torso, trained on the same targets; the
-        search maximises their minimum (pessimism against the search's own overestimates)
+        search maximises their minimum (pessimism against the search's own overestimates).
+        Landing critics are an ensemble instead: each learns the same landings from its own
+        initial weights, and the value is their mean probability of success
     :param anchors: Further search starts taken from actions tried (``anchor_actions``,
         saved with the weights; :class:`~sb3_toss.bdqn.BranchingDQN` refreshes them from its
         replay buffer at every target update), where the critic's values rest on data
@@ -375,7 +377,11 @@ class BranchingQNetwork(BasePolicy):
             self.heads = nn.Linear(last_dim, n_landing if landing is not None else 1)
             # More critics, each with its own torso: the search maximises their minimum.
             self.more_critics = nn.ModuleList(
-                nn.Sequential(*create_mlp(torso_in, 1, net_arch, activation_fn))
+                nn.Sequential(
+                    *create_mlp(
+                        torso_in, n_landing if landing is not None else 1, net_arch, activation_fn
+                    )
+                )
                 for _ in range(self.n_critics - 1)
             )
         elif head == "branching":
@@ -509,6 +515,9 @@ class BranchingQNetwork(BasePolicy):
         if self.landing is not None:
             target = self.starts_module.target_distance(features).unsqueeze(1)
             success = self.success(q, target, prior)
+            if self.n_critics > 1:  # an ensemble: the mean of its members' probabilities
+                members = [success, *(self.success(c(x), target, prior) for c in self.more_critics)]
+                success = th.stack(members, dim=-1).mean(dim=-1)
             return success.unsqueeze(-1) if each else success
         if self.n_critics > 1:
             q = th.cat([q, *(critic(x) for critic in self.more_critics)], dim=2)
@@ -532,17 +541,23 @@ class BranchingQNetwork(BasePolicy):
         # The reward critic's search and update need no prior: nothing is made for them.
         return code, prior
 
-    def landing_outputs(self, obs: PyTorchObs, indices: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def landing_outputs(
+        self, obs: PyTorchObs, indices: th.Tensor, member: int = 0
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
-        A landing critic's raw outputs (:data:`LANDING_OUTPUTS`) for given actions.
+        A landing critic's raw outputs (:data:`LANDING_OUTPUTS`, or the histograms') for given
+        actions.
 
         :param obs: Observation
         :param indices: 0-based bins, shape ``(batch, n_branches)``
-        :return: outputs ``(batch, 7)`` and the features' landing prior ``(batch,)``
+        :param member: which of ``n_critics`` critics (0: the first)
+        :return: outputs ``(batch, n_outputs)`` and the features' landing prior ``(batch,)``
         """
         features = self.extract_features(obs, self.features_extractor)
         code, prior = self._action_code(indices, features.dtype)
-        return self.heads(self.torso(th.cat([features, code], dim=1))), prior
+        x = th.cat([features, code], dim=1)
+        out = self.heads(self.torso(x)) if member == 0 else self.more_critics[member - 1](x)
+        return out, prior
 
     def success(self, out: th.Tensor, target: th.Tensor, prior: th.Tensor) -> th.Tensor:
         """
