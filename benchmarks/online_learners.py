@@ -168,28 +168,29 @@ VARIANTS["landing-b256"] = ({**LANDING, "batch_size": 256}, 0.0)  # minibatches 
 ACHIEVED = {"critic-physics-achieved": 0.5, "critic-physics-achieved-all": 1.0}
 VARIANTS["critic-physics-achieved"] = VARIANTS["critic-physics"]
 VARIANTS["critic-physics-achieved-all"] = VARIANTS["critic-physics"]
-#: Variants trained on other tosses than Toss-v0's default: ``landing-empty`` never has a
-#: movable neighbour around the slot (``TossEnv(neighbours=False)``), as it is scored
-TRAIN_ENV = {
-    "landing-empty": {"neighbours": False},
-    "landing-empty-hist": {"neighbours": False},
-    # ... nor next to it, but the slots further away filled at random as the determinator's
-    # scenes are (boxes the flight and the slide can meet)
-    "landing-fill": {"neighbours": False, "fill": 0.5},
-}
-VARIANTS["landing-fill"] = VARIANTS["landing"]
-#: ... with epsilon reaching its floor after a quarter of the run instead of half
-TRAIN_ENV["landing-empty-ef25"] = {"neighbours": False}
-VARIANTS["landing-empty-ef25"] = ({**LANDING, "exploration_fraction": 0.25}, 0.0)
-#: ... an ensemble of three landing critics, the search maximising their mean success
-TRAIN_ENV["landing-empty-ens3"] = {"neighbours": False}
-ENSEMBLE = {**LANDING["policy_kwargs"], "n_critics": 3}
-VARIANTS["landing-empty-ens3"] = ({**LANDING, "policy_kwargs": ENSEMBLE}, 0.0)
-VARIANTS["landing-empty"] = VARIANTS["landing"]
-#: ... with histograms of the rest positions instead of Gaussians (1 cm bins)
+#: The landing critic trained on other tosses than Toss-v0's default: ``landing-empty`` (the
+#: sb3-toss train default) never has a movable neighbour around the slot
+#: (``TossEnv(neighbours=False)``), as it is scored; ``landing-fill`` neither, but the slots
+#: further away are filled at random as the determinator's scenes are (boxes the flight and
+#: the slide can meet); the others vary ``landing-empty``: histograms of the rest positions
+#: (1 cm bins), epsilon at its floor after a quarter of the run, an ensemble of three
+#: landing critics whose mean success the search maximises
 HIST = {**LANDING, "policy_kwargs": {**LANDING["policy_kwargs"], "landing": {"bin": 0.01}}}
+ENSEMBLE = {**LANDING, "policy_kwargs": {**LANDING["policy_kwargs"], "n_critics": 3}}
+EMPTY = {"neighbours": False}
+TRAIN_ENV = {
+    "landing-empty": EMPTY,
+    "landing-fill": {**EMPTY, "fill": 0.5},
+    "landing-empty-hist": EMPTY,
+    "landing-empty-ef25": EMPTY,
+    "landing-empty-ens3": EMPTY,
+}
+VARIANTS["landing-empty"] = VARIANTS["landing"]
+VARIANTS["landing-fill"] = VARIANTS["landing"]
+VARIANTS["landing-hist"] = (HIST, 0.0)  # among the 12 C-patterns
 VARIANTS["landing-empty-hist"] = (HIST, 0.0)
-VARIANTS["landing-hist"] = (HIST, 0.0)
+VARIANTS["landing-empty-ef25"] = ({**LANDING, "exploration_fraction": 0.25}, 0.0)
+VARIANTS["landing-empty-ens3"] = (ENSEMBLE, 0.0)
 
 
 class ScoreAt(BaseCallback):
