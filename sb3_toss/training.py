@@ -70,7 +70,7 @@ ALGO_FIELDS = (
 _INTS = (
     "episodes", "episode_length", "n_envs", "seed", "batch_size", "buffer_size",
     "learning_starts", "target_update_interval", "gradient_steps", "checkpoint_every",
-    "search_candidates",
+    "search_candidates", "n_critics",
 )  # fmt: skip
 _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
@@ -204,6 +204,10 @@ class TrainConfig:
         greedy factors and the greedy action); needs ``aimed_search``
     :param search_candidates: starts of the critic's search (``candidates`` of
         :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
+    :param n_critics: critics with their own torsos (critic heads only): the reward critic's
+        search maximises their minimum; the landing critic's are an ensemble whose mean
+        probability of success it maximises (3: a few points more in slot at 1.65x the
+        training time, ``landing-empty-ens3``)
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -241,6 +245,7 @@ class TrainConfig:
     aimed_search: bool = True
     aimed_training: bool = False
     search_candidates: int = 2048
+    n_critics: int = 1
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -310,6 +315,7 @@ class TrainConfig:
             "buffer_size",
             "gradient_steps",
             "search_candidates",
+            "n_critics",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -471,6 +477,8 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
         kwargs["search_starts"] = aimed_starts_spec(obj, paper_state=config.paper_state)
         kwargs["starts_in_training"] = config.aimed_training or config.head == "landing"
     kwargs["candidates"] = config.search_candidates
+    if config.n_critics != 1:  # else left to the network's default, as saved before
+        kwargs["n_critics"] = config.n_critics
     if config.head == "landing":
         # Aimed starts without coordinate ascent: the ascent finds where the landing model
         # is wrong rather than better tosses (benchmarks/landing_head.py).

@@ -74,6 +74,7 @@ def test_config_round_trip(tmp_path):
         ({"cpattern": "C9F9M9"}, "unknown C-pattern 'C9F9M9'"),
         ({"cpattern": "C2F2M0", "paper_state": True}, "has walls"),
         ({"fill": 1.5}, "fill=1.5 must be a probability"),
+        ({"n_critics": 0}, "n_critics=0 must be a positive integer"),
         ({"fill": "half"}, "fill='half' must be a finite number"),
         ({"neighbours": "no"}, "neighbours='no' must be true or false"),
     ],
@@ -430,3 +431,12 @@ def test_main_stage_without_movable_neighbours_by_default():
     assert env_kwargs(replace(config, neighbours=True), "main")["neighbours"] is True
     assert env_kwargs(config, "main")["fill"] == 0.0
     assert env_kwargs(replace(config, fill=0.5), "prior")["fill"] == 0.5
+
+
+def test_an_ensemble_of_landing_critics_from_the_config():
+    from sb3_toss.objects import get_object
+    from sb3_toss.training import TrainConfig, policy_kwargs
+
+    obj = get_object("O1")
+    assert "n_critics" not in policy_kwargs(TrainConfig(), obj)
+    assert policy_kwargs(TrainConfig(n_critics=3), obj)["n_critics"] == 3
