@@ -271,6 +271,7 @@ def pt_table(model: BranchingDQN, args: argparse.Namespace, seed: int) -> dict:
     """PT success per C-pattern in the task determinator's scenes (``sb3-toss pt-table``'s:
     the other slots filled at random), its mean over the three with no movable neighbour
     and over all 12, and its rank correlation with the paper's Table I."""
+    from sb3_toss.commands.pt_table import PT_TABLE_SEED
     from sb3_toss.envs.arrangement import Simulator, Tosser, evaluation_set
     from sb3_toss.objects import get_object
     from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
@@ -279,7 +280,9 @@ def pt_table(model: BranchingDQN, args: argparse.Namespace, seed: int) -> dict:
     sim = Simulator(obj, Tosser({obj.name: model}), "hand")
     rates = {}
     for pattern in ALL_CPATTERNS:
-        envs = evaluation_set(obj, per_pattern=args.pt_trials, seed=7 + seed, patterns=[pattern])
+        envs = evaluation_set(
+            obj, per_pattern=args.pt_trials, seed=PT_TABLE_SEED + seed, patterns=[pattern]
+        )
         rates[pattern.name] = sum(sim(env, "PT", 0).in_slot for env in envs) / len(envs)
     sim.close()
     paper = {p.name: v for p, v in paper_table().items() if v is not None}

@@ -349,21 +349,17 @@ class BranchingDQN(DQN):
     def _landing_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
         """Negative log-likelihood of the tosses' landings under a landing critic: release and
         staying on the shelf (cross-entropy), the rest position along and across the plane
-        (Gaussian, for boxes that stayed on the shelf) and resting upright in the slot (for
-        boxes that came to rest within the window of its centre). No TD target: a toss's
-        landing is all its value depends on."""
+        (Gaussian or histogram, for boxes that stayed on the shelf) and resting upright in the
+        slot (for boxes that came to rest within the window of its centre), summed over an
+        ensemble's members. No TD target: a toss's landing is all its value depends on."""
         landings = getattr(data, "landings", None)
         if landings is None:  # a buffer swapped in after set-up (load_replay_buffer)
             raise UsageError(_NEEDS_LANDINGS)
         q_net = self.q_net
         indices = data.actions.long() - q_net.action_start
         # An ensemble's members each learn the same landings: the sum of their losses.
-        return sum(
-            self._member_landing_loss(
-                *q_net.landing_outputs(data.observations, indices, k), landings
-            )
-            for k in range(q_net.n_critics)
-        )
+        outs, prior = q_net.all_landing_outputs(data.observations, indices)
+        return sum(self._member_landing_loss(out, prior, landings) for out in outs)
 
     def _member_landing_loss(
         self, out: th.Tensor, prior: th.Tensor, landings: th.Tensor

@@ -507,21 +507,23 @@ class BranchingQNetwork(BasePolicy):
 
     def _critic(self, features: th.Tensor, indices: th.Tensor, each: bool = False) -> th.Tensor:
         """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
-        the minimum over the critics (``each``: every critic's, (batch, k, n_critics))."""
+        the minimum over the critics (``each``: every critic's, (batch, k, n_critics)); for a
+        landing critic the mean probability of success over its members (``each``: that mean,
+        (batch, k, 1))."""
         code, prior = self._action_code(indices, features.dtype)
         rows = features.unsqueeze(1).expand(-1, indices.shape[1], -1)
-        x = th.cat([rows, code], dim=2)
-        q = self.heads(self.torso(x))
+        outs = self._members(th.cat([rows, code], dim=2))
         if self.landing is not None:
             target = self.starts_module.target_distance(features).unsqueeze(1)
-            success = self.success(q, target, prior)
-            if self.n_critics > 1:  # an ensemble: the mean of its members' probabilities
-                members = [success, *(self.success(c(x), target, prior) for c in self.more_critics)]
-                success = th.stack(members, dim=-1).mean(dim=-1)
+            # An ensemble: the mean of its members' probabilities.
+            success = th.stack([self.success(q, target, prior) for q in outs], dim=-1).mean(-1)
             return success.unsqueeze(-1) if each else success
-        if self.n_critics > 1:
-            q = th.cat([q, *(critic(x) for critic in self.more_critics)], dim=2)
+        q = th.cat(outs, dim=2)
         return q if each else q.min(dim=2).values
+
+    def _members(self, x: th.Tensor) -> list[th.Tensor]:
+        """Every critic's raw outputs for the same inputs, the first critic's first."""
+        return [self.heads(self.torso(x)), *(critic(x) for critic in self.more_critics)]
 
     def _action_code(
         self, indices: th.Tensor, dtype: th.dtype
@@ -553,11 +555,16 @@ class BranchingQNetwork(BasePolicy):
         :param member: which of ``n_critics`` critics (0: the first)
         :return: outputs ``(batch, n_outputs)`` and the features' landing prior ``(batch,)``
         """
+        outs, prior = self.all_landing_outputs(obs, indices)
+        return outs[member], prior
+
+    def all_landing_outputs(
+        self, obs: PyTorchObs, indices: th.Tensor
+    ) -> tuple[list[th.Tensor], th.Tensor]:
+        """Every member's :meth:`landing_outputs`, from one pass over the features."""
         features = self.extract_features(obs, self.features_extractor)
         code, prior = self._action_code(indices, features.dtype)
-        x = th.cat([features, code], dim=1)
-        out = self.heads(self.torso(x)) if member == 0 else self.more_critics[member - 1](x)
-        return out, prior
+        return self._members(th.cat([features, code], dim=1)), prior
 
     def success(self, out: th.Tensor, target: th.Tensor, prior: th.Tensor) -> th.Tensor:
         """
