@@ -33,6 +33,7 @@ from sb3_toss.accuracy import slot_accuracy
 from sb3_toss.envs.ballistic import aimed_starts_spec
 from sb3_toss.envs.landing import LandingReplayBuffer
 from sb3_toss.envs.relabel import RelabelReplayBuffer
+from sb3_toss.errors import UsageError
 
 CRITIC = {"policy_kwargs": {"head": "critic"}, "gamma": 0.0}
 PER_FACTOR = {"branch_exploration": "independent", "exploration_fraction": 0.5}
@@ -333,7 +334,10 @@ def main() -> None:
         from sb3_toss.models import load_toss_model
 
         for path, seed in zip(args.models, args.seeds, strict=True):
-            model = load_toss_model(path)
+            try:
+                model = load_toss_model(path)
+            except UsageError as exc:
+                parser.error(str(exc))
             rate, rows = score(model, args, seed)
             extra = pt_table(model, args, seed) if args.pt_trials else {}
             record = {"model": path, "seed": seed, "in_slot": round(rate, 3), "rows": rows}

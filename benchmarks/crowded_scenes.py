@@ -1,0 +1,82 @@
+"""
+Why PT lands fewer boxes among other boxes: a model's tosses into the determinator's scenes
+(``sb3-toss pt-table``'s seeds) with the slots beyond the target's sides empty and half
+filled, for given C-patterns: the share in slot, the share whose box touched another box,
+and where the touched boxes stood relative to the target (rows, columns).
+
+The touched boxes are read by wrapping ``Landing.outcome``, which receives the bodies the
+flying box met.
+
+Usage::
+
+    python benchmarks/crowded_scenes.py report/seed0/runs/O1/model.zip --object O1 \\
+        --patterns C1F1M0 C2F2M0 --per-pattern 40
+"""
+
+import argparse
+import collections
+
+import numpy as np
+import torch as th
+
+from sb3_toss.commands.pt_table import PT_TABLE_SEED
+from sb3_toss.envs import toss as toss_module
+from sb3_toss.envs.arrangement import Simulator, Tosser, evaluation_set
+from sb3_toss.errors import UsageError
+from sb3_toss.models import load_toss_model
+from sb3_toss.objects import get_object
+from sb3_toss.patterns import parse_cpattern
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("model", help="a Toss-v0 model (.zip)")
+    parser.add_argument("--object", default="O1")
+    parser.add_argument("--patterns", nargs="+", default=["C1F1M0", "C2F2M0"])
+    parser.add_argument("--per-pattern", type=int, default=40, help="tosses per C-pattern")
+    parser.add_argument("--seed", type=int, default=0, help="pt-table's --seed")
+    args = parser.parse_args()
+    if args.per_pattern < 1:
+        parser.error(f"--per-pattern {args.per_pattern} must be at least 1")
+    try:
+        patterns = [parse_cpattern(p) for p in args.patterns]
+        obj = get_object(args.object)
+        model = load_toss_model(args.model)
+    except UsageError as exc:
+        parser.error(str(exc))
+    th.set_num_threads(1)
+    touched: list[tuple[int, int]] = []
+    outcome = toss_module.Landing.outcome
+
+    def recording(self, world, neighbours, bodies, *rest, **kw):
+        touched.extend(slot for slot, body in neighbours.items() if body in bodies)
+        return outcome(self, world, neighbours, bodies, *rest, **kw)
+
+    toss_module.Landing.outcome = recording
+    sim = Simulator(obj, Tosser({obj.name: model}), "hand")
+    offsets: collections.Counter = collections.Counter()
+    for pattern in patterns:
+        for fill in (0.0, 0.5):
+            envs = evaluation_set(
+                obj, args.per_pattern, PT_TABLE_SEED + args.seed, fill=fill, patterns=[pattern]
+            )
+            hits, met = [], []
+            for env in envs:
+                touched.clear()
+                hits.append(sim(env, "PT", 0).in_slot)
+                met.append(bool(touched))
+                if fill:
+                    offsets.update((r - env.slot[0], c - env.slot[1]) for r, c in touched)
+            print(
+                f"{pattern.name} fill {fill}: in slot {np.mean(hits):.0%}, "
+                f"touched a box {np.mean(met):.0%} ({len(envs)} tosses)"
+            )
+    sim.close()
+    total = sum(offsets.values())
+    print("touched boxes beside the target (rows, columns from it), fill 0.5:")
+    for offset, n in offsets.most_common(6):
+        print(f"  {offset}: {n} ({n / max(total, 1):.0%})")
+
+
+if __name__ == "__main__":
+    main()
