@@ -67,9 +67,11 @@ def main() -> None:
                 met.append(bool(touched))
                 if fill:
                     offsets.update((r - env.slot[0], c - env.slot[1]) for r, c in touched)
+            hits_a, met_a = np.array(hits), np.array(met)
+            when = f", in slot when touched {hits_a[met_a].mean():.0%}" if met_a.any() else ""
             print(
-                f"{pattern.name} fill {fill}: in slot {np.mean(hits):.0%}, "
-                f"touched a box {np.mean(met):.0%} ({len(envs)} tosses)"
+                f"{pattern.name} fill {fill}: in slot {hits_a.mean():.0%}, "
+                f"touched a box {met_a.mean():.0%}{when} ({len(envs)} tosses)"
             )
     sim.close()
     total = sum(offsets.values())

@@ -185,6 +185,10 @@ TRAIN_ENV = {
     "landing-empty-hist": EMPTY,
     "landing-empty-ef25": EMPTY,
     "landing-empty-ens3": EMPTY,
+    "landing-empty-fits": EMPTY,
+    "landing-empty-ens3-fits": EMPTY,
+    "landing-seen": {"neighbours": True, "fill": 0.5, "observe_neighbours": True},
+    "landing-seen-ens3": {"neighbours": True, "fill": 0.5, "observe_neighbours": True},
 }
 VARIANTS["landing-empty"] = VARIANTS["landing"]
 VARIANTS["landing-fill"] = VARIANTS["landing"]
@@ -192,6 +196,14 @@ VARIANTS["landing-hist"] = (HIST, 0.0)  # among the 12 C-patterns
 VARIANTS["landing-empty-hist"] = (HIST, 0.0)
 VARIANTS["landing-empty-ef25"] = ({**LANDING, "exploration_fraction": 0.25}, 0.0)
 VARIANTS["landing-empty-ens3"] = (ENSEMBLE, 0.0)
+#: ``-fits``: the landing critic learns ``info["fits"]`` (in the slot and clear of a box in
+#: every slot beside it) in place of ``info["in_slot"]``
+VARIANTS["landing-empty-fits"] = VARIANTS["landing"]
+VARIANTS["landing-empty-ens3-fits"] = (ENSEMBLE, 0.0)
+#: ``-seen``: trained among the 12 C-patterns with the further slots half filled, as the
+#: determinator's scenes are, observing the eight cells around the target
+VARIANTS["landing-seen"] = VARIANTS["landing"]
+VARIANTS["landing-seen-ens3"] = (ENSEMBLE, 0.0)
 
 
 class ScoreAt(BaseCallback):
@@ -233,6 +245,8 @@ def train(
         }
     if variant.startswith("landing"):
         extra = {"replay_buffer_class": LandingReplayBuffer}
+        if variant.endswith("-fits"):
+            extra["replay_buffer_kwargs"] = {"label": "fits"}
     if "-aimed" in variant or variant.startswith("landing"):
         spec = aimed_starts_spec(env.unwrapped.obj, paper_state=args.setting == "paper")
         policy_kwargs = {

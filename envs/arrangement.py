@@ -42,7 +42,13 @@ from .place import execute_place
 from .robot import GraspState
 from .scene import ARM_MODELS, Grid, World
 from .toss import execute_toss
-from .toss_env import ACTION_NVEC, action_to_angles, draw_grasp, make_observation
+from .toss_env import (
+    ACTION_NVEC,
+    NEIGHBOURHOOD,
+    action_to_angles,
+    draw_grasp,
+    make_observation,
+)
 
 EVAL_SEED = 2024
 EVAL_FILL = 0.5
@@ -127,9 +133,11 @@ def check_model(model: Any, source: str = "model") -> None:
         raise UsageError(
             f"{source}: action space {act} is not MultiDiscrete({list(ACTION_NVEC)}) of Toss-v0"
         )
-    if not isinstance(obs, spaces.Box) or obs.shape not in ((4,), (6,)):
+    shapes = ((4,), (6,), (6 + len(NEIGHBOURHOOD),))
+    if not isinstance(obs, spaces.Box) or obs.shape not in shapes:
         raise UsageError(
-            f"{source}: observation space {obs} is not Toss-v0's Box of shape (6,) or (4,)"
+            f"{source}: observation space {obs} is not Toss-v0's Box of shape (6,), (4,) or "
+            f"(14,) (observe_neighbours)"
         )
 
 
@@ -163,12 +171,21 @@ class Tosser:
         return name, self.models[name]
 
     def angles(
-        self, obj: BoxObject, grid: Grid, slot: tuple[int, int], grasp: GraspState
+        self,
+        obj: BoxObject,
+        grid: Grid,
+        slot: tuple[int, int],
+        grasp: GraspState,
+        occupancy: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Start and release angles of joints 2-4 for tossing ``obj`` into ``slot``."""
+        """Start and release angles of joints 2-4 for tossing ``obj`` into ``slot`` (a model
+        that observes the neighbours reads them from ``occupancy``, the boxes in the slots)."""
         _, model = self.model_for(obj)
-        paper_state = model.observation_space.shape == (4,)
-        obs = make_observation(grasp, obj, grid, slot, paper_state)
+        shape = model.observation_space.shape
+        if shape == (6 + len(NEIGHBOURHOOD),) and occupancy is None:
+            raise UsageError("this toss model observes the neighbours: give the occupancy")
+        around = occupancy if shape == (6 + len(NEIGHBOURHOOD),) else None
+        obs = make_observation(grasp, obj, grid, slot, shape == (4,), around)
         action, _ = model.predict(obs, deterministic=True)
         return action_to_angles(np.asarray(action))
 
@@ -237,7 +254,7 @@ class Simulator:
         self.count += 1
         if mode == "PP":
             return execute_place(world, slot, grasp, neighbours)
-        start, release = self.tosser.angles(self.obj, world.grid, slot, grasp)
+        start, release = self.tosser.angles(self.obj, world.grid, slot, grasp, occupancy)
         return execute_toss(world, slot, grasp, start, release, neighbours)
 
     def _neighbours(self, occupancy: np.ndarray) -> dict[tuple[int, int], int]:

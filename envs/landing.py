@@ -44,8 +44,14 @@ class LandingSamples(NamedTuple):
     landings: th.Tensor
 
 
-def landing_row(info: dict[str, Any]) -> list[float]:
-    """One toss's :data:`LANDING_FIELDS` from its ``info``."""
+#: What the last of :data:`LANDING_FIELDS` may hold: the box rests upright with its centre
+#: in the slot (``"in_slot"``), or it does and would also have missed a box standing in
+#: every slot beside it (``"fits"``, Toss-v0's ``info["fits"]``)
+LANDING_LABELS = ("in_slot", "fits")
+
+
+def landing_row(info: dict[str, Any], label: str = "in_slot") -> list[float]:
+    """One toss's :data:`LANDING_FIELDS` from its ``info``, the last column ``info[label]``."""
     released = bool(info["released"])
     on_shelf = released and float(info["d_z"]) >= SHELF_HEIGHT - _FELL_OFF
     return [
@@ -54,7 +60,7 @@ def landing_row(info: dict[str, Any]) -> list[float]:
         float(info["landing_s"]),
         float(info["dx_signed"]),
         float(info["dy_signed"]),
-        float(bool(info["in_slot"])),
+        float(bool(info[label])),
     ]
 
 
@@ -62,7 +68,9 @@ class LandingReplayBuffer(ReplayBuffer):
     """SB3's replay buffer, with every toss's landing kept and sampled with it
     (:class:`LandingSamples`). Any ``Toss-v0`` observation (the paper state too).
 
-    Arguments as :class:`~stable_baselines3.common.buffers.ReplayBuffer`'s.
+    Arguments as :class:`~stable_baselines3.common.buffers.ReplayBuffer`'s, and
+
+    :param label: which success the landing critic learns (:data:`LANDING_LABELS`)
     """
 
     def __init__(
@@ -74,7 +82,10 @@ class LandingReplayBuffer(ReplayBuffer):
         n_envs: int = 1,
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
+        label: str = "in_slot",
     ) -> None:
+        if label not in LANDING_LABELS:
+            raise UsageError(f"label={label!r}: expected one of {LANDING_LABELS}")
         if optimize_memory_usage:
             raise UsageError("LandingReplayBuffer keeps next observations: no memory optimising")
         super().__init__(
@@ -85,6 +96,7 @@ class LandingReplayBuffer(ReplayBuffer):
             n_envs=n_envs,
             handle_timeout_termination=handle_timeout_termination,
         )
+        self.label = label
         self.landings = np.zeros((self.buffer_size, self.n_envs, len(LANDING_FIELDS)), np.float32)
 
     def add(
@@ -96,10 +108,10 @@ class LandingReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        missing = [k for k in ("released", "landing_s", "in_slot") if k not in infos[0]]
+        missing = [k for k in ("released", "landing_s", self.label) if k not in infos[0]]
         if missing:
             raise UsageError(f"LandingReplayBuffer needs Toss-v0's info, missing {missing}")
-        self.landings[self.pos] = [landing_row(info) for info in infos]
+        self.landings[self.pos] = [landing_row(info, self.label) for info in infos]
         super().add(obs, next_obs, action, reward, done, infos)
 
     def _get_samples(

@@ -12,7 +12,7 @@ from sb3_toss.objects import BoxObject
 from sb3_toss.outcome import TossOutcome
 
 from .robot import PAD_FRICTION, GraspState, grip_force, gripper_time, swing, transfer_time
-from .scene import SHELF_HEIGHT, World
+from .scene import SHELF_HEIGHT, SLOT_CLEARANCE, World
 
 # Arm configuration above the pick station (joints 1-6, rad): every task starts and ends
 # here, so PP and PT motion times are comparable.
@@ -77,6 +77,7 @@ class Landing:
     in_slot: bool
     separated: bool
     push: float
+    fits: bool = False
 
     def outcome(
         self,
@@ -111,6 +112,7 @@ class Landing:
             finger_contact=finger_contact,
             motion_time=motion_time,
             in_slot=self.in_slot,
+            fits=self.fits,
             failure=failure,
             mode=mode,
             extra=extra,
@@ -132,14 +134,21 @@ def measure_landing(
     grasp_pos, _ = world.arm.grasp_pose()
     delta = pos[:2] - grid.slot_center(*slot)
     low = lowest_point(sim, obj, pos, orn)
-    upright = sim.rotation(orn)[2, 2] > math.cos(math.radians(20))
+    rot = sim.rotation(orn)
+    upright = rot[2, 2] > math.cos(math.radians(20))
+    in_slot = bool(
+        grid.slot_of(pos[:2]) == tuple(slot) and upright and abs(low - SHELF_HEIGHT) < 0.015
+    )
+    # The box's horizontal extent in the grid frame (its corners' reach from its centre): it
+    # fits if it stays short of a box standing at the centre of any slot beside it.
+    reach = np.abs(rot[:2]) @ np.asarray(obj.half_extents)
+    margin = np.asarray(grid.pitch) / 2 + SLOT_CLEARANCE
     return Landing(
         dx=float(delta @ direction),
         dy=float(delta @ np.array([-direction[1], direction[0]])),
         d_z=round(low, 2),  # centimetre resolution: contact slop is not "fell off"
-        in_slot=bool(
-            grid.slot_of(pos[:2]) == tuple(slot) and upright and abs(low - SHELF_HEIGHT) < 0.015
-        ),
+        in_slot=in_slot,
+        fits=in_slot and bool(np.all(np.abs(delta) + reach <= margin)),
         separated=float(np.linalg.norm(pos - grasp_pos)) > 0.5 * obj.height + 0.05,
         push=max(
             (float(np.linalg.norm(sim.pose(b)[0][:2] - xy)) for b, xy in start_xy.items()),

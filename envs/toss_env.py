@@ -33,6 +33,9 @@ ACTION_RANGES_DEG = (
     (-70.0, -20.0),  # release, joint 4
 )
 PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slot
+#: The eight cells around the target (rows, columns from it) that ``observe_neighbours``
+#: codes, in this order: 1 a box, 0 empty, -1 beyond the container's walls
+NEIGHBOURHOOD = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
 def action_to_angles(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,10 +83,26 @@ class GraspRanges:
         )
 
 
+def neighbourhood_code(occupancy: np.ndarray, slot: tuple[int, int]) -> np.ndarray:
+    """The :data:`NEIGHBOURHOOD` of ``slot`` in a rows x cols occupancy grid, shape (8,)."""
+    rows, cols = occupancy.shape
+    code = [
+        (1.0 if occupancy[r, c] else 0.0) if 0 <= r < rows and 0 <= c < cols else -1.0
+        for r, c in ((slot[0] + dr, slot[1] + dc) for dr, dc in NEIGHBOURHOOD)
+    ]
+    return np.array(code, dtype=np.float32)
+
+
 def make_observation(
-    grasp: GraspState, obj: BoxObject, grid: Grid, slot: tuple[int, int], paper_state: bool
+    grasp: GraspState,
+    obj: BoxObject,
+    grid: Grid,
+    slot: tuple[int, int],
+    paper_state: bool,
+    occupancy: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The observation ``Toss-v0`` gives for a grasp and a target slot.
+    """The observation ``Toss-v0`` gives for a grasp and a target slot; with ``occupancy``
+    (``observe_neighbours``), the slot's :func:`neighbourhood_code` before the target.
 
     Public so that the arrangement run can ask a trained model where to toss.
     """
@@ -95,7 +114,9 @@ def make_observation(
     (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
     t = grid.slot_center(*slot)
     target = 2.0 * (t - (x0, y0)) / (sx, sy) - 1.0
-    return np.concatenate([scaled, target]).astype(np.float32)
+    # The target stays last: the critic's search reads it there.
+    around = [] if occupancy is None else [neighbourhood_code(np.asarray(occupancy), slot)]
+    return np.concatenate([scaled, *around, target]).astype(np.float32)
 
 
 def draw_grasp(obj: BoxObject, rng: np.random.Generator) -> GraspState:
@@ -125,6 +146,9 @@ class TossEnv(gym.Env):
         the 20 and its C-pattern follows from its walls (C1F1M0, C2F2M0 or C3F3M0)
     :param fill: probability that each slot not next to the target holds a box (boxes a toss
         can meet on its way, as in the task determinator's scenes; 0: only the neighbours)
+    :param observe_neighbours: the observation also codes the eight cells around the target
+        (:data:`NEIGHBOURHOOD`, before the target: 14 values), so that a tosser can toss
+        differently among boxes
     :param reward_config: reward weights and thresholds
     :param episode_length: tosses per episode (truncation), 30 in the paper
     :param render_mode: ``None``, ``"rgb_array"`` (the scene after the last toss) or
@@ -148,6 +172,7 @@ class TossEnv(gym.Env):
         cpattern: str | None = None,
         neighbours: bool = True,
         fill: float = 0.0,
+        observe_neighbours: bool = False,
         reward_config: RewardConfig | None = None,
         episode_length: int = 30,
         render_mode: str | None = None,
@@ -170,6 +195,9 @@ class TossEnv(gym.Env):
         if cpattern is not None and not neighbours:
             raise UsageError(f"cpattern={cpattern!r} and neighbours=False: choose one")
         self.neighbours = bool(neighbours)
+        if observe_neighbours and self.paper_state:
+            raise UsageError("observe_neighbours=True needs the target: paper_state=False")
+        self.observe_neighbours = bool(observe_neighbours)
         if isinstance(fill, bool) or not isinstance(fill, (int, float)) or not 0.0 <= fill <= 1.0:
             raise UsageError(f"fill={fill!r} must be a probability in [0, 1]")
         self.fill = float(fill)
@@ -181,7 +209,7 @@ class TossEnv(gym.Env):
             self.target_slot = PAPER_SLOT
         if self.target_slot is not None:
             grid.slot_center(*self.target_slot)  # validates the slot
-        n_obs = 4 if self.paper_state else 6
+        n_obs = 4 if self.paper_state else 6 + len(NEIGHBOURHOOD) * self.observe_neighbours
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(n_obs,), dtype=np.float32)
         self.action_space = spaces.MultiDiscrete(ACTION_NVEC)
         self._slot: tuple[int, int] = PAPER_SLOT
@@ -244,7 +272,12 @@ class TossEnv(gym.Env):
 
     def _obs(self) -> np.ndarray:
         return make_observation(
-            self._grasp, self.obj, self.world.grid, self._slot, self.paper_state
+            self._grasp,
+            self.obj,
+            self.world.grid,
+            self._slot,
+            self.paper_state,
+            self._occupancy if self.observe_neighbours else None,
         )
 
     @property

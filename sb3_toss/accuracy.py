@@ -19,9 +19,11 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     :param seed: seed of the scenes and grasps
     :return: one row per slot: ``row``, ``col``, ``tosses``, ``in_slot``
     """
-    from sb3_toss.envs.toss_env import TossEnv
+    from sb3_toss.envs.toss_env import NEIGHBOURHOOD, TossEnv
     from sb3_toss.patterns import classify_slot
 
+    if model.observation_space.shape == (6 + len(NEIGHBOURHOOD),):
+        env_kwargs = {**env_kwargs, "observe_neighbours": True}
     env = TossEnv(**env_kwargs)
     env.reset(seed=seed)
     rows, cols = env.world.grid.rows, env.world.grid.cols

@@ -29,6 +29,8 @@ class TossOutcome:
     :param finger_contact: the box touched a finger after release (the gripper opened too little)
     :param motion_time: arm motion time of the whole task (pick to end), simulated seconds
     :param in_slot: the box rests upright inside its target slot's footprint
+    :param fits: in slot, and no part of the box reaches a box standing at the centre of a
+        neighbouring slot (it would have landed so among boxes)
     :param failure: short reason for a release failure, empty on success
     :param mode: ``"PT"`` for a toss, ``"PP"`` for a placement
     """
@@ -47,6 +49,7 @@ class TossOutcome:
     finger_contact: bool = False
     motion_time: float = 0.0
     in_slot: bool = False
+    fits: bool = False
     failure: str = ""
     mode: str = "PT"
     extra: dict[str, float] = field(default_factory=dict)

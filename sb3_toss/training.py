@@ -70,14 +70,21 @@ ALGO_FIELDS = (
 _INTS = (
     "episodes", "episode_length", "n_envs", "seed", "batch_size", "buffer_size",
     "learning_starts", "target_update_interval", "gradient_steps", "checkpoint_every",
-    "search_candidates", "n_critics",
+    "search_candidates",
 )  # fmt: skip
 _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
     "exploration_fraction", "local_noise", "fill",
 )  # fmt: skip
 _STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
-_BOOLS = ("paper_state", "neighbours", "dueling", "aimed_search", "aimed_training")
+_BOOLS = (
+    "paper_state",
+    "neighbours",
+    "observe_neighbours",
+    "dueling",
+    "aimed_search",
+    "aimed_training",
+)
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
 # room to spare; a buffer that would take more than half the machine's memory is refused.
 _BYTES_PER_TRANSITION = 256
@@ -99,8 +106,9 @@ def _check_types(config: TrainConfig) -> None:
     for name in _INTS:
         if not _is_int(getattr(config, name)):
             raise bad(name, "an integer")
-    if config.prior_episodes is not None and not _is_int(config.prior_episodes):
-        raise bad("prior_episodes", "an integer or null")
+    for name in ("prior_episodes", "n_critics"):
+        if getattr(config, name) is not None and not _is_int(getattr(config, name)):
+            raise bad(name, "an integer or null")
     for name in _FLOATS:
         value = getattr(config, name)
         if not _is_number(value) or not math.isfinite(value):
@@ -163,6 +171,8 @@ class TrainConfig:
         both stages (``TossEnv(fill=...)``; default 0: none). The task determinator's scenes
         fill half of them; training among them (0.5) tosses better there and worse in an
         empty container (``landing-fill``)
+    :param observe_neighbours: the tosser observes the eight cells around its target
+        (``TossEnv(observe_neighbours=True)``, 14 values); target-conditioned only
     :param arm: the toss's robot: ``"hand"`` (the fast toss) or ``"full"`` (the full arm)
     :param reward: main-stage reward (paper eqs. 2-5); the prior stage uses its thresholds
         with ``mode="prior"``
@@ -206,8 +216,9 @@ class TrainConfig:
         :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
     :param n_critics: critics with their own torsos (critic heads only): the reward critic's
         search maximises their minimum; the landing critic's are an ensemble whose mean
-        probability of success it maximises (3: a few points more in slot at 1.65x the
-        training time, ``landing-empty-ens3``)
+        probability of success it maximises. ``None`` (default): three landing critics (a
+        few points more in slot than one, at 1.65x the training time,
+        ``landing-empty-ens3``), one critic of any other head
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -223,6 +234,7 @@ class TrainConfig:
     cpattern: str | None = None
     neighbours: bool = False
     fill: float = 0.0
+    observe_neighbours: bool = False
     arm: str = "hand"
     reward: RewardConfig = field(default_factory=RewardConfig)
     learning_rate: float = 1e-3
@@ -245,7 +257,7 @@ class TrainConfig:
     aimed_search: bool = True
     aimed_training: bool = False
     search_candidates: int = 2048
-    n_critics: int = 1
+    n_critics: int | None = None
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -318,6 +330,8 @@ class TrainConfig:
             "n_critics",
         ):
             value = getattr(self, name)
+            if name == "n_critics" and value is None:
+                continue  # the head's default
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise UsageError(f"{name}={value!r} must be a positive integer")
         if self.prior_episodes is not None and (
@@ -345,6 +359,8 @@ class TrainConfig:
             raise UsageError(f"gamma={self.gamma} must be in [0, 1]")
         if not 0.0 <= self.fill <= 1.0:
             raise UsageError(f"fill={self.fill} must be a probability in [0, 1]")
+        if self.observe_neighbours and self.paper_state:
+            raise UsageError("observe_neighbours=True needs the target: paper_state=False")
         if not 0.0 < self.exploration_fraction <= 1.0:
             raise UsageError(f"exploration_fraction={self.exploration_fraction} must be in (0, 1]")
         if not 0.0 <= self.exploration_final_eps <= self.exploration_initial_eps <= 1.0:
@@ -353,6 +369,14 @@ class TrainConfig:
                 f"exploration_initial_eps={self.exploration_initial_eps} must satisfy "
                 "0 <= final <= initial <= 1"
             )
+
+    @property
+    def critics(self) -> int:
+        """``n_critics``, or the head's default: an ensemble of three landing critics, one
+        critic of any other head."""
+        if self.n_critics is not None:
+            return self.n_critics
+        return 3 if self.head == "landing" else 1
 
     def algo_kwargs(self) -> dict[str, Any]:
         """The BranchingDQN keyword arguments this config sets (:data:`ALGO_FIELDS`)."""
@@ -424,6 +448,7 @@ def env_kwargs(config: TrainConfig, stage: str) -> dict[str, Any]:
         # A fixed C-pattern says what is around the slot already.
         "neighbours": config.neighbours or stage == "prior" or config.cpattern is not None,
         "fill": config.fill,
+        "observe_neighbours": config.observe_neighbours,
         "arm": config.arm,
         "reward_config": replace(config.reward, mode="prior" if stage == "prior" else "main"),
         "episode_length": config.episode_length,
@@ -477,8 +502,8 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
         kwargs["search_starts"] = aimed_starts_spec(obj, paper_state=config.paper_state)
         kwargs["starts_in_training"] = config.aimed_training or config.head == "landing"
     kwargs["candidates"] = config.search_candidates
-    if config.n_critics != 1:  # else left to the network's default, as saved before
-        kwargs["n_critics"] = config.n_critics
+    if config.critics != 1:  # else left to the network's default, as saved before
+        kwargs["n_critics"] = config.critics
     if config.head == "landing":
         # Aimed starts without coordinate ascent: the ascent finds where the landing model
         # is wrong rather than better tosses (benchmarks/landing_head.py).

@@ -19,7 +19,8 @@ from sb3_toss.envs import landing as landing_module
 from sb3_toss.envs.ballistic import aimed_starts_spec
 from sb3_toss.envs.landing import LandingReplayBuffer, landing_row
 from sb3_toss.envs.robot import plane_distance
-from sb3_toss.envs.scene import ARM_BASE_XY
+from sb3_toss.envs.scene import ARM_BASE_XY, SHELF_HEIGHT, World
+from sb3_toss.envs.toss import measure_landing
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
 from sb3_toss.objects import get_object
@@ -105,6 +106,58 @@ def test_landing_row_by_hand():
     # Ended 2 cm below the shelf's top: fell off. Not released: neither.
     assert landing_row({**info, "d_z": 0.28})[:2] == [1.0, 0.0]
     assert landing_row({**info, "released": False})[:2] == [0.0, 0.0]
+
+
+def test_landing_row_label_fits():
+    info = {
+        "released": True,
+        "d_z": 0.30,
+        "landing_s": 0.5,
+        "dx_signed": 0.02,
+        "dy_signed": -0.01,
+        "in_slot": True,
+        "fits": False,
+    }
+    assert landing_row(info)[5] == 1.0
+    assert landing_row(info, "fits")[5] == 0.0
+    with pytest.raises(UsageError, match="label='tilt'"):
+        LandingReplayBuffer(
+            8, spaces.Box(-1.0, 1.0, (4,)), spaces.MultiDiscrete(NVEC), label="tilt"
+        )
+
+
+@pytest.fixture(scope="module")
+def hand_world():
+    world = World(get_object("O1"), arm="hand")
+    yield world
+    world.close()
+
+
+@pytest.mark.parametrize(
+    ("dxy", "yaw_deg", "fits"),
+    [
+        # O1 is 116 x 49 mm in a 128 x 61 mm cell: a box at a neighbour's centre stands
+        # 64 + 6 - 58 = 12 mm away along x and 30.5 + 6 - 24.5 = 12 mm across.
+        ((0.0, 0.0), 0.0, True),
+        ((0.0, 0.0115), 0.0, True),
+        ((0.0, 0.0125), 0.0, False),
+        ((0.0115, 0.0), 0.0, True),
+        ((0.0125, 0.0), 0.0, False),
+        # Turned: 58 sin(a) + 24.5 cos(a) across is 34.2 mm at 10 deg, 38.7 at 15 (36.5 fit).
+        ((0.0, 0.0), 10.0, True),
+        ((0.0, 0.0), 15.0, False),
+    ],
+)
+def test_fits_is_clear_of_a_box_at_every_neighbours_centre(hand_world, dxy, yaw_deg, fits):
+    world, slot = hand_world, (1, 2)
+    world.reset()
+    obj, centre = world.obj, world.grid.slot_center(*slot)
+    box = world.flyer
+    position = (centre[0] + dxy[0], centre[1] + dxy[1], SHELF_HEIGHT + obj.height / 2)
+    world.sim.set_pose(box, position, world.sim.quaternion((0.0, 0.0, math.radians(yaw_deg))))
+    landing = measure_landing(world, box, slot, np.array([1.0, 0.0]), {})
+    assert landing.in_slot
+    assert landing.fits is fits
 
 
 def test_buffer_samples_each_toss_with_its_own_landing():

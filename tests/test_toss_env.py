@@ -351,6 +351,44 @@ def test_fill_puts_boxes_beyond_the_targets_sides_only(monkeypatch):
             TossEnv(fill=bad)
 
 
+def test_neighbourhood_code_by_hand():
+    occupancy = np.zeros((4, 5), dtype=bool)
+    occupancy[[2, 3, 3], [1, 1, 2]] = True
+    # Slot (3, 0): the corner cell. Rows 4 and column -1 are beyond the walls.
+    np.testing.assert_array_equal(
+        toss_env.neighbourhood_code(occupancy, (3, 0)), [-1, 0, 1, -1, 1, -1, -1, -1]
+    )
+    # Slot (2, 2): inside; (2, 1), (3, 1) and (3, 2) hold boxes.
+    np.testing.assert_array_equal(
+        toss_env.neighbourhood_code(occupancy, (2, 2)), [0, 0, 0, 1, 0, 1, 1, 0]
+    )
+
+
+def test_observe_neighbours_codes_the_scene_before_the_target():
+    plain = TossEnv(neighbours=True, fill=0.5)
+    seen = TossEnv(neighbours=True, fill=0.5, observe_neighbours=True)
+    assert seen.observation_space.shape == (14,)
+    for seed in range(4):
+        obs, info = seen.reset(seed=seed)
+        plain_obs, plain_info = plain.reset(seed=seed)
+        occupancy = seen.task[1]
+        assert info == plain_info
+        # The grasp, then the eight cells, then the target, as the plain env's.
+        np.testing.assert_array_equal(obs[:4], plain_obs[:4])
+        np.testing.assert_array_equal(obs[-2:], plain_obs[-2:])
+        np.testing.assert_array_equal(
+            obs[4:12], toss_env.neighbourhood_code(occupancy, info["slot"])
+        )
+        assert seen.observation_space.contains(obs)
+        # Each toss keeps the scene: the next observation codes the same cells.
+        next_obs = seen.step(seen.action_space.sample())[0]
+        np.testing.assert_array_equal(next_obs[4:12], obs[4:12])
+    with pytest.raises(ValueError, match="observe_neighbours=True needs the target"):
+        TossEnv(paper_state=True, observe_neighbours=True)
+    seen.close()
+    plain.close()
+
+
 def test_cpattern_and_slot_together(env):
     _, info = env.reset(seed=0, options={"cpattern": "C3F2M1", "slot": (0, 2)})
     assert info == {"cpattern": "C3F2M1", "slot": (0, 2)}

@@ -75,6 +75,8 @@ def test_config_round_trip(tmp_path):
         ({"cpattern": "C2F2M0", "paper_state": True}, "has walls"),
         ({"fill": 1.5}, "fill=1.5 must be a probability"),
         ({"n_critics": 0}, "n_critics=0 must be a positive integer"),
+        ({"n_critics": 2.5}, "n_critics=2.5 must be an integer or null"),
+        ({"paper_state": True, "observe_neighbours": True}, "observe_neighbours=True needs"),
         ({"fill": "half"}, "fill='half' must be a finite number"),
         ({"neighbours": "no"}, "neighbours='no' must be true or false"),
     ],
@@ -431,6 +433,8 @@ def test_main_stage_without_movable_neighbours_by_default():
     assert env_kwargs(replace(config, neighbours=True), "main")["neighbours"] is True
     assert env_kwargs(config, "main")["fill"] == 0.0
     assert env_kwargs(replace(config, fill=0.5), "prior")["fill"] == 0.5
+    assert env_kwargs(config, "main")["observe_neighbours"] is False
+    assert env_kwargs(replace(config, observe_neighbours=True), "prior")["observe_neighbours"]
 
 
 def test_an_ensemble_of_landing_critics_from_the_config():
@@ -438,5 +442,8 @@ def test_an_ensemble_of_landing_critics_from_the_config():
     from sb3_toss.training import TrainConfig, policy_kwargs
 
     obj = get_object("O1")
-    assert "n_critics" not in policy_kwargs(TrainConfig(), obj)
-    assert policy_kwargs(TrainConfig(n_critics=3), obj)["n_critics"] == 3
+    # The landing head's default is an ensemble of three; any other head's, one critic.
+    assert policy_kwargs(TrainConfig(), obj)["n_critics"] == 3
+    assert "n_critics" not in policy_kwargs(TrainConfig(n_critics=1), obj)
+    assert "n_critics" not in policy_kwargs(TrainConfig(head="critic"), obj)
+    assert policy_kwargs(TrainConfig(head="critic", n_critics=2), obj)["n_critics"] == 2
