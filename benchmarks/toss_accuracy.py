@@ -3,7 +3,9 @@ Toss accuracy of a trained model: the share of greedy tosses upright in their sl
 
 Target-conditioned models toss ``--per-slot`` times at every slot of the 4 x 5 grid with no
 neighbouring boxes (C1F1M0 inside, C2F2M0 along one wall, C3F3M0 in a corner); printed per
-slot (a 4 x 5 table, row 0 nearest the arm), per row and in all. Models trained with the
+slot (a 4 x 5 table, row 0 nearest the arm), per row and in all, then the share that would
+also have missed a box standing at every neighbour's centre and the share that slipped in
+the hand before release. Models trained with the
 paper's 4-value state toss ``--tosses`` times at their one slot in C1F1M0. Every toss has a
 fresh random grasp; the physics is the training's (``--arm``).
 
@@ -89,6 +91,12 @@ def main() -> None:
         for r in range(4):
             print(f"row {r}: {hits[r].sum() / tosses[r].sum():.1%}")
         print(f"all slots: {hits.sum() / tosses.sum():.1%}")
+    n = table["tosses"].sum()
+    # Fits: clear of a box standing at every neighbour's centre, as among boxes it must be.
+    print(
+        f"of all tosses: {table['fits'].sum() / n:.1%} in slot and clear of a box at every "
+        f"neighbour's centre, {table['slipped'].sum() / n:.1%} slipped in the hand"
+    )
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 

@@ -17,7 +17,9 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     :param env_kwargs: ``TossEnv`` arguments (object or size, arm, ``paper_state``)
     :param per_slot: tosses per slot
     :param seed: seed of the scenes and grasps
-    :return: one row per slot: ``row``, ``col``, ``tosses``, ``in_slot``
+    :return: one row per slot: ``row``, ``col``, ``tosses``, ``in_slot``, and how many of
+        those tosses also ``fits`` (clear of a box at every neighbour's centre) and how many
+        ``slipped`` in the hand before release
     """
     from sb3_toss.envs.toss_env import NEIGHBOURHOOD, TossEnv
     from sb3_toss.patterns import classify_slot
@@ -34,11 +36,17 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     records = []
     for slot in slots:
         pattern = classify_slot(np.zeros((rows, cols), dtype=bool), *slot).name
-        hits = 0
+        hits = fits = slipped = 0
         for _ in range(per_slot):
             obs, _ = env.reset(options={"slot": slot, "cpattern": pattern})
             action, _ = model.predict(obs, deterministic=True)
-            hits += bool(env.step(action)[4]["in_slot"])
-        records.append({"row": slot[0], "col": slot[1], "tosses": per_slot, "in_slot": hits})
+            info = env.step(action)[4]
+            hits += bool(info["in_slot"])
+            fits += bool(info["fits"])
+            slipped += info["failure"] == "slipped before release"
+        records.append(
+            {"row": slot[0], "col": slot[1], "tosses": per_slot, "in_slot": hits}
+            | {"fits": fits, "slipped": slipped}
+        )
     env.close()
     return pd.DataFrame(records)
