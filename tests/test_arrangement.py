@@ -16,6 +16,7 @@ from sb3_toss.envs.arrangement import (
     evaluate_policy_patterns,
     evaluation_set,
 )
+from sb3_toss.envs.scene import Grid
 from sb3_toss.envs.toss_env import ACTION_NVEC
 from sb3_toss.objects import get_object
 from sb3_toss.outcome import TossOutcome
@@ -171,6 +172,24 @@ def test_pt_executor_asks_the_model_with_the_target_slot():
         assert out.in_slot and out.motion_time > 0
     finally:
         sim.close()
+
+
+def test_pt_executor_shows_a_model_that_observes_neighbours_the_cells_around_the_slot():
+    from sb3_toss.envs.toss_env import neighbourhood_code
+
+    model = FakeModel(n_obs=14)
+    sim = Simulator(O1, Tosser({"O1": model}))
+    try:
+        env = evaluation_set(O1)[5]
+        sim(env, "PT", 0)
+        (obs,) = model.calls
+        np.testing.assert_array_equal(obs[4:12], neighbourhood_code(env.occupancy, env.slot))
+        assert obs[4:12].max() == 1.0  # a box beside the slot, seen
+    finally:
+        sim.close()
+    grasp = env.grasp_for(O1, 0)
+    with pytest.raises(ValueError, match="observes the neighbours: give the occupancy"):
+        Tosser({"O1": model}).angles(O1, Grid(O1), env.slot, grasp)
 
 
 def test_arrangement_trial_fills_the_grid_and_c_patterns_change():

@@ -738,3 +738,24 @@ def test_eval_callback_logs_the_success_rate(tmp_path):
     log = pd.read_csv(tmp_path / "progress.csv")
     rates = log["eval/success_rate"].dropna()
     assert len(rates) == 2 and rates.between(0.0, 1.0).all()
+
+
+def test_slot_accuracy_counts_fits_and_slips_within_its_tosses():
+    from gymnasium import spaces
+
+    from sb3_toss.accuracy import slot_accuracy
+
+    class Random:
+        observation_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
+
+        def __init__(self) -> None:
+            self.rng = np.random.default_rng(0)
+
+        def predict(self, obs, deterministic=True):
+            return self.rng.integers(0, ACTION_NVEC), None
+
+    table = slot_accuracy(Random(), {"object_name": "O1"}, per_slot=3, seed=0)
+    assert len(table) == 20 and (table["tosses"] == 3).all()
+    assert (table["fits"] <= table["in_slot"]).all()
+    assert (table["in_slot"] + table["slipped"] <= table["tosses"]).all()
+    assert table["slipped"].sum() > 0  # some of 60 random swings slip a weak grip

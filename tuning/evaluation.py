@@ -181,16 +181,20 @@ class Evaluator:
         from sb3_toss.envs.robot import GraspState
         from sb3_toss.envs.scene import SHELF_HEIGHT
         from sb3_toss.envs.toss import execute_toss
-        from sb3_toss.envs.toss_env import action_to_angles, make_observation
+        from sb3_toss.envs.toss_env import NEIGHBOURHOOD, action_to_angles, make_observation
 
         world = self.world
         grasp = GraspState(*case.grasp)
-        obs = make_observation(grasp, self.obj, world.grid, case.slot, self.paper_state)
-        action, _ = model.predict(obs, deterministic=True)
-        start, release = action_to_angles(action)
         occupancy = np.zeros((world.grid.rows, world.grid.cols), dtype=bool)
         for r, c in case.occupied:
             occupancy[r, c] = True
+        # A model trained with observe_neighbours reads the cells around the slot too.
+        seen = model.observation_space.shape == (6 + len(NEIGHBOURHOOD),)
+        obs = make_observation(
+            grasp, self.obj, world.grid, case.slot, self.paper_state, occupancy if seen else None
+        )
+        action, _ = model.predict(obs, deterministic=True)
+        start, release = action_to_angles(action)
         neighbours = world.reset(occupancy)
         outcome = execute_toss(world, case.slot, grasp, start, release, neighbours)
         distance = outcome.distance
