@@ -228,6 +228,39 @@ def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_pa
     env.close()
 
 
+def test_a_critic_that_sees_the_neighbours_reads_them_and_loads_safely(tmp_path):
+    env = gym.make("sb3_toss/Toss-v0", neighbours=True, fill=0.5, observe_neighbours=True)
+    model = BranchingDQN(
+        "MlpPolicy",
+        env,
+        seed=0,
+        device="cpu",
+        learning_starts=32,
+        gamma=0.0,
+        replay_buffer_class=LandingReplayBuffer,
+        policy_kwargs=landing_kwargs(n_critics=2),
+    )
+    model.learn(64)
+    obs = np.random.default_rng(1).uniform(-1, 1, (16, 14)).astype(np.float32)
+    acted, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "seen.zip")
+    loaded = load_toss_model(tmp_path / "seen.zip")
+    assert loaded.observation_space.shape == (14,)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
+    # The target is still read from the last two values: the aimed starts ignore the cells.
+    other = obs.copy()
+    other[:, 4:12] = -other[:, 4:12]
+    starts = model.q_net.starts_module
+    assert th.equal(starts(th.as_tensor(obs), 64), starts(th.as_tensor(other), 64))
+    # The critic's values do read them.
+    q_net, idx = model.q_net, th.as_tensor(acted - np.asarray(model.q_net.action_start))
+    with th.no_grad():
+        values = q_net.critic_values(th.as_tensor(obs), idx)
+        changed = q_net.critic_values(th.as_tensor(other), idx)
+    assert not th.allclose(values, changed)
+    env.close()
+
+
 def test_landing_critic_refuses_what_it_cannot_use():
     env = gym.make("sb3_toss/Toss-v0")
     with pytest.raises(UsageError, match="LandingReplayBuffer"):
