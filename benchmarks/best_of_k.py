@@ -70,7 +70,8 @@ def main() -> None:
             with th.no_grad():
                 features = q_net.extract_features(obs, q_net.features_extractor)
                 pool = q_net.starts_module(features, POOL)
-                order = th.argsort(q_net._critic(features, pool)[0], descending=True)
+                values = q_net.critic_values(obs.expand(pool.shape[1], -1), pool[0])
+                order = th.argsort(values, descending=True)
                 best = pool[0, order[: args.k]].numpy()
                 chosen = th.randperm(pool.shape[1], generator=generator)[: args.k]
                 aimed = pool[0, chosen].numpy()
