@@ -207,7 +207,8 @@ class Simulator:
     same occupancy before each toss.
 
     :param obj: the box
-    :param tosser: the PT executor's model(s); None allows PP only
+    :param tosser: the PT executor's model(s), or anything with :meth:`Tosser.angles`'s
+        signature (it is given the occupancy too); None allows PP only
     :param arm: the toss's robot, ``"hand"`` (fast, default) or ``"full"``
     """
 

@@ -24,7 +24,8 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     from sb3_toss.envs.toss_env import NEIGHBOURHOOD, TossEnv
     from sb3_toss.patterns import classify_slot
 
-    if model.observation_space.shape == (6 + len(NEIGHBOURHOOD),):
+    space = getattr(model, "observation_space", None)
+    if getattr(space, "shape", None) == (6 + len(NEIGHBOURHOOD),):
         env_kwargs = {**env_kwargs, "observe_neighbours": True}
     env = TossEnv(**env_kwargs)
     env.reset(seed=seed)

@@ -209,7 +209,7 @@ def test_toss_env_arm_setting():
 
 def test_simulator_tosses_with_the_hand_and_places_with_the_arm():
     class Straight:
-        def angles(self, obj, grid, slot, grasp):
+        def angles(self, obj, grid, slot, grasp, occupancy=None):
             return np.radians([-150.0, 90.0, -20.0]), np.radians([-100.0, 60.0, -50.0])
 
     sim = Simulator(O1, Straight())

@@ -189,7 +189,8 @@ class Evaluator:
         for r, c in case.occupied:
             occupancy[r, c] = True
         # A model trained with observe_neighbours reads the cells around the slot too.
-        seen = model.observation_space.shape == (6 + len(NEIGHBOURHOOD),)
+        space = getattr(model, "observation_space", None)  # anything with predict() acts
+        seen = getattr(space, "shape", None) == (6 + len(NEIGHBOURHOOD),)
         obs = make_observation(
             grasp, self.obj, world.grid, case.slot, self.paper_state, occupancy if seen else None
         )
