@@ -14,41 +14,31 @@ Usage::
         --patterns C1F1M0 C2F1M1 C3F1M2 C4F2M2 C5F3M2 --k 32 --scenes 20
 """
 
-import argparse
-
 import numpy as np
 import torch as th
+from crowded_scenes import scene_inputs, scene_parser
 
 from sb3_toss.commands.pt_table import PT_TABLE_SEED
 from sb3_toss.envs.arrangement import evaluation_set
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import action_to_angles, make_observation
-from sb3_toss.errors import UsageError
-from sb3_toss.models import load_toss_model
-from sb3_toss.objects import get_object
-from sb3_toss.patterns import parse_cpattern
 
 POOL = 2048  # aimed starts the critic ranks, as many as its search tries
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument("model", help="a Toss-v0 landing-critic model (.zip), 6-value state")
-    parser.add_argument("--object", default="O1")
-    parser.add_argument("--patterns", nargs="+", default=["C1F1M0", "C3F1M2", "C4F2M2"])
+    parser = scene_parser(
+        __doc__,
+        "a Toss-v0 landing-critic model (.zip), 6-value state",
+        ["C1F1M0", "C3F1M2", "C4F2M2"],
+    )
     parser.add_argument("--k", type=int, default=32, help="actions tossed per scene and kind")
     parser.add_argument("--scenes", type=int, default=20, help="scenes per C-pattern")
-    parser.add_argument("--seed", type=int, default=0, help="pt-table's --seed")
     args = parser.parse_args()
     if args.k < 4 or args.scenes < 1:
         parser.error(f"--k {args.k} must be at least 4 and --scenes {args.scenes} at least 1")
-    try:
-        patterns = [parse_cpattern(p) for p in args.patterns]
-        obj = get_object(args.object)
-        model = load_toss_model(args.model)
-    except UsageError as exc:
-        parser.error(str(exc))
+    patterns, obj, model = scene_inputs(parser, args)
     q_net = model.q_net
     if model.observation_space.shape != (6,) or getattr(q_net, "landing", None) is None:
         parser.error(f"{args.model}: not a landing critic on the 6-value state")

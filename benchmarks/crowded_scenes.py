@@ -28,22 +28,33 @@ from sb3_toss.objects import get_object
 from sb3_toss.patterns import parse_cpattern
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument("model", help="a Toss-v0 model (.zip)")
+def scene_parser(doc: str, model_help: str, patterns: list[str]) -> argparse.ArgumentParser:
+    """The arguments of a benchmark in the determinator's scenes: a model, an object, the
+    C-patterns and pt-table's seed (``best_of_k.py`` shares them)."""
+    parser = argparse.ArgumentParser(description=doc.strip().splitlines()[0])
+    parser.add_argument("model", help=model_help)
     parser.add_argument("--object", default="O1")
-    parser.add_argument("--patterns", nargs="+", default=["C1F1M0", "C2F2M0"])
-    parser.add_argument("--per-pattern", type=int, default=40, help="tosses per C-pattern")
+    parser.add_argument("--patterns", nargs="+", default=patterns)
     parser.add_argument("--seed", type=int, default=0, help="pt-table's --seed")
+    return parser
+
+
+def scene_inputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple:
+    """The C-patterns, the object and the model the arguments name; bad ones exit 2."""
+    try:
+        patterns = [parse_cpattern(p) for p in args.patterns]
+        return patterns, get_object(args.object), load_toss_model(args.model)
+    except UsageError as exc:
+        parser.error(str(exc))
+
+
+def main() -> None:
+    parser = scene_parser(__doc__, "a Toss-v0 model (.zip)", ["C1F1M0", "C2F2M0"])
+    parser.add_argument("--per-pattern", type=int, default=40, help="tosses per C-pattern")
     args = parser.parse_args()
     if args.per_pattern < 1:
         parser.error(f"--per-pattern {args.per_pattern} must be at least 1")
-    try:
-        patterns = [parse_cpattern(p) for p in args.patterns]
-        obj = get_object(args.object)
-        model = load_toss_model(args.model)
-    except UsageError as exc:
-        parser.error(str(exc))
+    patterns, obj, model = scene_inputs(parser, args)
     th.set_num_threads(1)
     touched: list[tuple[int, int]] = []
     outcome = toss_module.Landing.outcome

@@ -93,15 +93,20 @@ def test_the_buffer_and_the_critic_agree_on_the_columns():
     assert landing_module.LANDING_FIELDS == LANDING_FIELDS
 
 
+#: One toss's info as Toss-v0 gives it, the fields landing_row reads
+TOSS_INFO = {
+    "released": True,
+    "d_z": 0.30,
+    "landing_s": 0.5,
+    "dx_signed": 0.02,
+    "dy_signed": -0.01,
+    "in_slot": True,
+    "fits": False,
+}
+
+
 def test_landing_row_by_hand():
-    info = {
-        "released": True,
-        "d_z": 0.30,
-        "landing_s": 0.5,
-        "dx_signed": 0.02,
-        "dy_signed": -0.01,
-        "in_slot": True,
-    }
+    info = TOSS_INFO
     assert landing_row(info) == [1.0, 1.0, 0.5, 0.02, -0.01, 1.0]
     # Ended 2 cm below the shelf's top: fell off. Not released: neither.
     assert landing_row({**info, "d_z": 0.28})[:2] == [1.0, 0.0]
@@ -109,17 +114,8 @@ def test_landing_row_by_hand():
 
 
 def test_landing_row_label_fits():
-    info = {
-        "released": True,
-        "d_z": 0.30,
-        "landing_s": 0.5,
-        "dx_signed": 0.02,
-        "dy_signed": -0.01,
-        "in_slot": True,
-        "fits": False,
-    }
-    assert landing_row(info)[5] == 1.0
-    assert landing_row(info, "fits")[5] == 0.0
+    assert landing_row(TOSS_INFO)[5] == 1.0
+    assert landing_row(TOSS_INFO, "fits")[5] == 0.0
     with pytest.raises(UsageError, match="label='tilt'"):
         LandingReplayBuffer(
             8, spaces.Box(-1.0, 1.0, (4,)), spaces.MultiDiscrete(NVEC), label="tilt"
@@ -189,9 +185,9 @@ def test_buffer_samples_each_toss_with_its_own_landing():
         buffer.add(obs, obs, np.zeros((2, 6)), np.zeros(2), np.zeros(2), [{}, {}])
 
 
-def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_path, fresh_process):
-    env = gym.make("sb3_toss/Toss-v0")
-    model = BranchingDQN(
+def small_landing_model(env, **more) -> BranchingDQN:
+    """A landing critic that starts learning after 32 tosses."""
+    return BranchingDQN(
         "MlpPolicy",
         env,
         seed=0,
@@ -199,8 +195,13 @@ def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_pa
         learning_starts=32,
         gamma=0.0,
         replay_buffer_class=LandingReplayBuffer,
-        policy_kwargs=landing_kwargs(),
+        policy_kwargs=landing_kwargs(**more),
     )
+
+
+def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_path, fresh_process):
+    env = gym.make("sb3_toss/Toss-v0")
+    model = small_landing_model(env)
     before = [p.detach().clone() for p in model.policy.q_net.parameters()]
     model.learn(80)
     assert model._n_updates > 0
@@ -230,16 +231,7 @@ def test_landing_critic_learns_saves_and_acts_the_same_in_a_fresh_process(tmp_pa
 
 def test_a_critic_that_sees_the_neighbours_reads_them_and_loads_safely(tmp_path):
     env = gym.make("sb3_toss/Toss-v0", neighbours=True, fill=0.5, observe_neighbours=True)
-    model = BranchingDQN(
-        "MlpPolicy",
-        env,
-        seed=0,
-        device="cpu",
-        learning_starts=32,
-        gamma=0.0,
-        replay_buffer_class=LandingReplayBuffer,
-        policy_kwargs=landing_kwargs(n_critics=2),
-    )
+    model = small_landing_model(env, n_critics=2)
     model.learn(64)
     obs = np.random.default_rng(1).uniform(-1, 1, (16, 14)).astype(np.float32)
     acted, _ = model.predict(obs, deterministic=True)
