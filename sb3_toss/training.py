@@ -684,7 +684,7 @@ def _close(env) -> None:
     for one reply per simulator, and one already received would never come (a hang)."""
     if getattr(env, "waiting", False):
         for remote in env.remotes:
-            if remote.poll(10.0):  # the step in flight finishes and replies
+            if remote.poll(2.0):  # a step in flight finishes and replies within a toss
                 remote.recv()
         env.waiting = False
     env.close()
