@@ -44,10 +44,11 @@ from .scene import ARM_MODELS, Grid, World
 from .toss import execute_toss
 from .toss_env import (
     ACTION_NVEC,
-    NEIGHBOURHOOD,
+    OBS_SHAPES,
     action_to_angles,
     draw_grasp,
     make_observation,
+    observes_neighbours,
 )
 
 EVAL_SEED = 2024
@@ -133,8 +134,7 @@ def check_model(model: Any, source: str = "model") -> None:
         raise UsageError(
             f"{source}: action space {act} is not MultiDiscrete({list(ACTION_NVEC)}) of Toss-v0"
         )
-    shapes = ((4,), (6,), (6 + len(NEIGHBOURHOOD),))
-    if not isinstance(obs, spaces.Box) or obs.shape not in shapes:
+    if not isinstance(obs, spaces.Box) or obs.shape not in OBS_SHAPES.values():
         raise UsageError(
             f"{source}: observation space {obs} is not Toss-v0's Box of shape (6,), (4,) or "
             f"(14,) (observe_neighbours)"
@@ -181,11 +181,11 @@ class Tosser:
         """Start and release angles of joints 2-4 for tossing ``obj`` into ``slot`` (a model
         that observes the neighbours reads them from ``occupancy``, the boxes in the slots)."""
         _, model = self.model_for(obj)
-        shape = model.observation_space.shape
-        if shape == (6 + len(NEIGHBOURHOOD),) and occupancy is None:
+        seen = observes_neighbours(model)
+        if seen and occupancy is None:
             raise UsageError("this toss model observes the neighbours: give the occupancy")
-        around = occupancy if shape == (6 + len(NEIGHBOURHOOD),) else None
-        obs = make_observation(grasp, obj, grid, slot, shape == (4,), around)
+        paper_state = model.observation_space.shape == OBS_SHAPES["paper"]
+        obs = make_observation(grasp, obj, grid, slot, paper_state, occupancy if seen else None)
         action, _ = model.predict(obs, deterministic=True)
         return action_to_angles(np.asarray(action))
 

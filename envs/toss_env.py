@@ -36,6 +36,16 @@ PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slo
 #: The eight cells around the target (rows, columns from it) that ``observe_neighbours``
 #: codes, in this order: 1 a box, 0 empty, -1 beyond the container's walls
 NEIGHBOURHOOD = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+#: The observation's shapes: the paper's state, the target-conditioned one, and that with the
+#: neighbourhood (``observe_neighbours``)
+OBS_SHAPES = {"paper": (4,), "target": (6,), "neighbours": (6 + len(NEIGHBOURHOOD),)}
+
+
+def observes_neighbours(model: Any) -> bool:
+    """Whether a toss model (anything with ``observation_space``, or none) reads the
+    neighbourhood, so that whoever asks it for a toss must pass the occupancy."""
+    space = getattr(model, "observation_space", None)
+    return getattr(space, "shape", None) == OBS_SHAPES["neighbours"]
 
 
 def action_to_angles(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -209,8 +219,9 @@ class TossEnv(gym.Env):
             self.target_slot = PAPER_SLOT
         if self.target_slot is not None:
             grid.slot_center(*self.target_slot)  # validates the slot
-        n_obs = 4 if self.paper_state else 6 + len(NEIGHBOURHOOD) * self.observe_neighbours
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=(n_obs,), dtype=np.float32)
+        state = "paper" if self.paper_state else "target"
+        shape = OBS_SHAPES["neighbours" if self.observe_neighbours else state]
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=shape, dtype=np.float32)
         self.action_space = spaces.MultiDiscrete(ACTION_NVEC)
         self._slot: tuple[int, int] = PAPER_SLOT
         self._occupancy = np.zeros((grid.rows, grid.cols), dtype=bool)

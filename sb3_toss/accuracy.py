@@ -21,11 +21,10 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
         those tosses also ``fits`` (clear of a box at every neighbour's centre) and how many
         ``slipped`` in the hand before release
     """
-    from sb3_toss.envs.toss_env import NEIGHBOURHOOD, TossEnv
+    from sb3_toss.envs.toss_env import TossEnv, observes_neighbours
     from sb3_toss.patterns import classify_slot
 
-    space = getattr(model, "observation_space", None)
-    if getattr(space, "shape", None) == (6 + len(NEIGHBOURHOOD),):
+    if observes_neighbours(model):
         env_kwargs = {**env_kwargs, "observe_neighbours": True}
     env = TossEnv(**env_kwargs)
     env.reset(seed=seed)

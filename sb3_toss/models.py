@@ -77,12 +77,12 @@ def _toss_spaces(raw: dict[str, Any], path: Path) -> tuple[Any, Any]:
     """Toss-v0's spaces, checked against the plain fields SB3 records of the pickled ones."""
     from gymnasium import spaces
 
-    from sb3_toss.envs.toss_env import ACTION_NVEC, NEIGHBOURHOOD
+    from sb3_toss.envs.toss_env import ACTION_NVEC, OBS_SHAPES
 
     obs, act = raw.get("observation_space"), raw.get("action_space")
     shape = obs.get("_shape") if isinstance(obs, dict) else None
     nvec = act.get("nvec") if isinstance(act, dict) else None
-    if shape not in ([4], [6], [6 + len(NEIGHBOURHOOD)]):
+    if shape not in [list(s) for s in OBS_SHAPES.values()]:
         raise UsageError(
             f"{path}: observation shape {shape} is not Toss-v0's (6,), (4,) or (14,) "
             "(observe_neighbours)"

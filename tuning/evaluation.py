@@ -181,7 +181,7 @@ class Evaluator:
         from sb3_toss.envs.robot import GraspState
         from sb3_toss.envs.scene import SHELF_HEIGHT
         from sb3_toss.envs.toss import execute_toss
-        from sb3_toss.envs.toss_env import NEIGHBOURHOOD, action_to_angles, make_observation
+        from sb3_toss.envs.toss_env import action_to_angles, make_observation, observes_neighbours
 
         world = self.world
         grasp = GraspState(*case.grasp)
@@ -189,11 +189,8 @@ class Evaluator:
         for r, c in case.occupied:
             occupancy[r, c] = True
         # A model trained with observe_neighbours reads the cells around the slot too.
-        space = getattr(model, "observation_space", None)  # anything with predict() acts
-        seen = getattr(space, "shape", None) == (6 + len(NEIGHBOURHOOD),)
-        obs = make_observation(
-            grasp, self.obj, world.grid, case.slot, self.paper_state, occupancy if seen else None
-        )
+        around = occupancy if observes_neighbours(model) else None
+        obs = make_observation(grasp, self.obj, world.grid, case.slot, self.paper_state, around)
         action, _ = model.predict(obs, deterministic=True)
         start, release = action_to_angles(action)
         neighbours = world.reset(occupancy)
