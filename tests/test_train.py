@@ -372,6 +372,9 @@ def test_ctrl_c_with_two_envs_exits_130_with_the_resume_hint(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal's foreground job
+        # A foreground job's Ctrl-C is never ignored, even where this suite runs as a
+        # background job (which a shell starts with SIGINT ignored, inherited by children).
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     while not (run / "rewards.csv").exists() and proc.poll() is None:
         time.sleep(0.05)
