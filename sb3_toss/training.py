@@ -195,7 +195,8 @@ class TrainConfig:
         (see :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
     :param relabel_ratio: share of every main-stage minibatch aimed at another slot in
         hindsight (:class:`~sb3_toss.envs.relabel.RelabelReplayBuffer`); target-conditioned
-        observation only; ``None`` (default): 0.8, or 0 with ``paper_state``; 0 turns it off
+        observation only; ``None`` (default): 0.8, or 0 with ``paper_state`` or
+        ``observe_neighbours``; 0 turns it off
     :param td_target: ``"mean"`` (BDQ) or ``"independent"``
     :param branch_exploration: ``"joint"`` (paper eq. 1) or ``"independent"`` (default:
         every factor random with probability epsilon on its own)
@@ -312,6 +313,12 @@ class TrainConfig:
                 f"relabel_ratio={self.relabel_ratio} needs the target in the observation: "
                 "paper_state=False"
             )
+        if ratio and self.observe_neighbours:
+            # A relabelled toss would be aimed at a slot whose neighbourhood it never saw.
+            raise UsageError(
+                f"relabel_ratio={self.relabel_ratio} cannot aim tosses at other slots when the "
+                "observation holds the target's neighbourhood: observe_neighbours=False"
+            )
         if self.head == "landing" and self.relabel_ratio:
             raise UsageError(
                 f"relabel_ratio={self.relabel_ratio} does not apply to head='landing': it learns "
@@ -387,7 +394,9 @@ class TrainConfig:
         """The share of main-stage minibatches relabelled (``relabel_ratio`` resolved)."""
         if self.relabel_ratio is not None:
             return float(self.relabel_ratio)
-        return 0.0 if self.paper_state or self.head == "landing" else DEFAULT_RELABEL_RATIO
+        if self.paper_state or self.observe_neighbours or self.head == "landing":
+            return 0.0
+        return DEFAULT_RELABEL_RATIO
 
     @property
     def n_prior_episodes(self) -> int:

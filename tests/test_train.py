@@ -77,6 +77,10 @@ def test_config_round_trip(tmp_path):
         ({"n_critics": 0}, "n_critics=0 must be a positive integer"),
         ({"n_critics": 2.5}, "n_critics=2.5 must be an integer or null"),
         ({"paper_state": True, "observe_neighbours": True}, "observe_neighbours=True needs"),
+        (
+            {"head": "critic", "relabel_ratio": 0.5, "observe_neighbours": True},
+            "relabel_ratio=0.5 cannot aim tosses at other slots",
+        ),
         ({"fill": "half"}, "fill='half' must be a finite number"),
         ({"neighbours": "no"}, "neighbours='no' must be true or false"),
     ],
@@ -437,6 +441,9 @@ def test_main_stage_without_movable_neighbours_by_default():
     assert env_kwargs(config, "main")["fill"] == 0.0
     assert env_kwargs(replace(config, fill=0.5), "prior")["fill"] == 0.5
     assert env_kwargs(config, "main")["observe_neighbours"] is False
+    # A toss seen with its neighbourhood is not relabelled for other slots.
+    assert replace(config, head="critic", observe_neighbours=True).relabel == 0.0
+    assert replace(config, head="critic").relabel == 0.8
     assert env_kwargs(replace(config, observe_neighbours=True), "prior")["observe_neighbours"]
 
 
