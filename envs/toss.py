@@ -19,6 +19,8 @@ from .scene import SHELF_HEIGHT, SLOT_CLEARANCE, World
 Q_PICK = np.array([-math.pi / 2 - 0.3, -1.75, 1.9, -1.72, -math.pi / 2, 0.0])
 PICK_STROKE = 0.10  # straight-line approach to and lift from the pick station (m)
 CARTESIAN_SPEED = 0.25  # m/s for the short straight-line moves near the pick station
+#: ``TossOutcome.failure`` of a box that moved in the hand before release (a weak grip)
+SLIPPED = "slipped before release"
 
 
 @dataclass(frozen=True)
@@ -253,7 +255,7 @@ def execute_toss(
     landing = measure_landing(world, box, slot, direction, start_xy)
     failure = ""
     if slipped:
-        failure = "slipped before release"
+        failure = SLIPPED
     elif forward_speed < settings.min_forward_speed:
         failure = "not tossed forward"
     elif not landing.separated:

@@ -21,6 +21,7 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
         those tosses also ``fits`` (clear of a box at every neighbour's centre) and how many
         ``slipped`` in the hand before release
     """
+    from sb3_toss.envs.toss import SLIPPED
     from sb3_toss.envs.toss_env import TossEnv, observes_neighbours
     from sb3_toss.patterns import classify_slot
 
@@ -43,7 +44,7 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
             info = env.step(action)[4]
             hits += bool(info["in_slot"])
             fits += bool(info["fits"])
-            slipped += info["failure"] == "slipped before release"
+            slipped += info["failure"] == SLIPPED
         records.append(
             {"row": slot[0], "col": slot[1], "tosses": per_slot, "in_slot": hits}
             | {"fits": fits, "slipped": slipped}
