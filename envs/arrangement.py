@@ -135,10 +135,8 @@ def check_model(model: Any, source: str = "model") -> None:
             f"{source}: action space {act} is not MultiDiscrete({list(ACTION_NVEC)}) of Toss-v0"
         )
     if not isinstance(obs, spaces.Box) or obs.shape not in OBS_SHAPES.values():
-        raise UsageError(
-            f"{source}: observation space {obs} is not Toss-v0's Box of shape (6,), (4,) or "
-            f"(14,) (observe_neighbours)"
-        )
+        shapes = ", ".join(map(str, OBS_SHAPES.values()))
+        raise UsageError(f"{source}: observation space {obs} is not Toss-v0's Box of {shapes}")
 
 
 class Tosser:
