@@ -186,9 +186,7 @@ TRAIN_ENV = {
     "landing-empty-ef25": EMPTY,
     "landing-empty-ens3": EMPTY,
     "landing-empty-fits": EMPTY,
-    "landing-empty-ens3-fits": EMPTY,
     "landing-seen": {"neighbours": True, "fill": 0.5, "observe_neighbours": True},
-    "landing-seen-ens3": {"neighbours": True, "fill": 0.5, "observe_neighbours": True},
 }
 VARIANTS["landing-empty"] = VARIANTS["landing"]
 VARIANTS["landing-fill"] = VARIANTS["landing"]
@@ -199,11 +197,9 @@ VARIANTS["landing-empty-ens3"] = (ENSEMBLE, 0.0)
 #: ``-fits``: the landing critic learns ``info["fits"]`` (in the slot and clear of a box in
 #: every slot beside it) in place of ``info["in_slot"]``
 VARIANTS["landing-empty-fits"] = VARIANTS["landing"]
-VARIANTS["landing-empty-ens3-fits"] = (ENSEMBLE, 0.0)
 #: ``-seen``: trained among the 12 C-patterns with the further slots half filled, as the
 #: determinator's scenes are, observing the eight cells around the target
 VARIANTS["landing-seen"] = VARIANTS["landing"]
-VARIANTS["landing-seen-ens3"] = (ENSEMBLE, 0.0)
 
 
 class ScoreAt(BaseCallback):
