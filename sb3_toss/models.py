@@ -84,7 +84,7 @@ def _toss_spaces(raw: dict[str, Any], path: Path) -> tuple[Any, Any]:
     nvec = act.get("nvec") if isinstance(act, dict) else None
     if shape not in [list(s) for s in OBS_SHAPES.values()]:
         shapes = ", ".join(map(str, OBS_SHAPES.values()))
-        raise UsageError(f"{path}: observation shape {shape} is not one of Toss-v0's {shapes}")
+        raise UsageError(f"{path}: observation shape {shape} is not Toss-v0's: {shapes}")
     try:
         nvec = tuple(int(v) for v in str(nvec).strip("[]").split())
     except ValueError:
