@@ -20,7 +20,7 @@ class RewardCurveCallback(BaseCallback):
     Works with any number of vectorised envs (column ``env``).
 
     :param csv_path: CSV file to append to (created with a header if missing)
-    :param stage: label written in column ``stage`` (``"prior"`` or ``"main"``)
+    :param stage: label written in column ``stage`` (``"prior"``, ``"main"`` or ``"crowd"``)
     :param flush_every: tosses between writes
     :param verbose: verbosity level
     """
@@ -106,7 +106,7 @@ def plot_reward_curve(
     import matplotlib.pyplot as plt
 
     frame = pd.read_csv(csv_path)
-    stages = [s for s in ("prior", "main") if s in set(frame["stage"])]
+    stages = [s for s in ("prior", "main", "crowd") if s in set(frame["stage"])]
     fig, axes = plt.subplots(1, len(stages), figsize=(6 * len(stages), 3.6), squeeze=False)
     for ax, stage in zip(axes[0], stages, strict=True):
         part = frame[frame["stage"] == stage]

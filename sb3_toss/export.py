@@ -31,6 +31,8 @@ class GreedyPolicy(nn.Module):
         if q_net.head == "critic":
             features = q_net.extract_features(obs, q_net.features_extractor)
             best = q_net._search(features, *q_net.act_search)
+            if q_net.crowd is not None:  # among boxes, the crowd ranker's choice
+                best = q_net._crowd_pick(obs, best)
             return best + q_net.action_start, q_net._coordinate_values(features, best)
         q = q_net.q_values_flat(obs)
         return q_net.greedy_indices(q) + q_net.action_start, q

@@ -45,7 +45,7 @@ _UNREADABLE = (
 )  # fmt: skip
 _POLICY_KWARGS = (
     "net_arch", "dueling", "head", "candidates", "sweeps", "n_critics", "anchors", "action_features",
-    "act_candidates", "act_sweeps", "search_starts", "starts_in_training", "landing",
+    "act_candidates", "act_sweeps", "search_starts", "starts_in_training", "landing", "crowd",
 )  # fmt: skip
 
 

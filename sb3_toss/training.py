@@ -1,11 +1,12 @@
-"""The Tossing Motion Generator's training protocol: prior-knowledge stage, then main.
+"""The Tossing Motion Generator's training protocol: prior-knowledge stage, main stage, then
+(for the landing critic) the crowd stage that teaches its ranker the slots among boxes.
 
 ``sb3-toss train`` and the Optuna objective both build a :class:`TrainConfig` and call
 :func:`train`. A run folder holds::
 
     config.json        the configuration (``sb3-toss train --config`` reads it back)
     prior.zip          the model after the prior-knowledge stage
-    model.zip          the final model
+    model.zip          the final model (the main stage's until the crowd stage ends)
     rewards.csv        one row per toss: reward, measurements, grasp, C-pattern
     reward_curve.png   total reward per episode and its moving mean (paper Fig. 5a)
     tb/                TensorBoard logs
@@ -28,7 +29,9 @@ from sb3_toss.errors import UsageError
 from sb3_toss.objects import custom_object, get_object
 from sb3_toss.reward import RewardConfig
 
-STAGES = ("prior", "main")
+STAGES = ("prior", "main", "crowd")
+# The file a stage's first weights come from when a run resumes at its start.
+PREVIOUS = {"main": "prior.zip", "crowd": "model.zip"}
 #: What a run writes into its folder (``--overwrite`` removes these and nothing else)
 RUN_FILES = (
     "config.json", "prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "tb",
@@ -52,6 +55,11 @@ PAPER_LEARNER: dict[str, Any] = {
 
 
 DEFAULT_RELABEL_RATIO = 0.8
+#: The crowd stage's length as a share of the main stage's episodes (``crowd_episodes=None``)
+CROWD_SHARE = 0.4
+#: Share of the slots beyond the target's four sides that hold a box in the crowd stage, as
+#: in the task determinator's scenes
+CROWD_FILL = 0.5
 #: ``TrainConfig.head``: the policy's heads, and ``"landing"``: the critic that learns where
 #: the box lands (``policy_kwargs={"head": "critic", "landing": {...}}``)
 TRAIN_HEADS = ("branching", "sequential", "critic", "landing")
@@ -70,7 +78,7 @@ ALGO_FIELDS = (
 _INTS = (
     "episodes", "episode_length", "n_envs", "seed", "batch_size", "buffer_size",
     "learning_starts", "target_update_interval", "gradient_steps", "checkpoint_every",
-    "search_candidates",
+    "search_candidates", "crowd_k",
 )  # fmt: skip
 _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
@@ -106,7 +114,7 @@ def _check_types(config: TrainConfig) -> None:
     for name in _INTS:
         if not _is_int(getattr(config, name)):
             raise bad(name, "an integer")
-    for name in ("prior_episodes", "n_critics"):
+    for name in ("prior_episodes", "n_critics", "crowd_episodes"):
         if getattr(config, name) is not None and not _is_int(getattr(config, name)):
             raise bad(name, "an integer or null")
     for name in _FLOATS:
@@ -220,6 +228,15 @@ class TrainConfig:
         probability of success it maximises. ``None`` (default): three landing critics (a
         few points more in slot than one, at 1.65x the training time,
         ``landing-empty-ens3``), one critic of any other head
+    :param crowd_episodes: episodes of the crowd stage, after the main stage: tosses into the
+        12 C-patterns with half the further slots filled, each drawn uniformly from the
+        landing critic's ``crowd_k`` best, teach a crowd ranker which of them lands among
+        the boxes the observation shows (the observation then codes the eight cells around
+        the target, which the critic itself does not read; see
+        :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`'s ``crowd``). ``None`` (default):
+        ``CROWD_SHARE`` of ``episodes`` for the landing critic on the target-conditioned state,
+        else 0; 0 skips the stage
+    :param crowd_k: the critic's best actions the crowd ranker chooses among
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -259,6 +276,8 @@ class TrainConfig:
     aimed_training: bool = False
     search_candidates: int = 2048
     n_critics: int | None = None
+    crowd_episodes: int | None = None
+    crowd_k: int = 32
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -341,10 +360,24 @@ class TrainConfig:
                 continue  # the head's default
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise UsageError(f"{name}={value!r} must be a positive integer")
-        if self.prior_episodes is not None and (
-            not isinstance(self.prior_episodes, int) or self.prior_episodes < 0
-        ):
-            raise UsageError(f"prior_episodes={self.prior_episodes!r} must be 0 or more")
+        for name in ("prior_episodes", "crowd_episodes"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise UsageError(f"{name}={value!r} must be 0 or more")
+        if self.crowd_k < 1:
+            raise UsageError(f"crowd_k={self.crowd_k} must be a positive integer")
+        if self.crowd_episodes:
+            why = (
+                "head='landing'"
+                if self.head != "landing"
+                else "paper_state=False"
+                if self.paper_state
+                else "observe_neighbours=False (the crowd ranker sees them, the critic not)"
+                if self.observe_neighbours
+                else None
+            )
+            if why:
+                raise UsageError(f"crowd_episodes={self.crowd_episodes} needs {why}")
         memory = _physical_memory()
         if memory and self.buffer_size * _BYTES_PER_TRANSITION > memory // 2:
             raise UsageError(
@@ -404,8 +437,27 @@ class TrainConfig:
             return self.prior_episodes
         return max(1, self.episodes // 10)
 
+    @property
+    def n_crowd_episodes(self) -> int:
+        """``crowd_episodes``, or its default: ``CROWD_SHARE`` of the main stage's (at least
+        1) for the landing critic on the target-conditioned state, else none."""
+        if self.crowd_episodes is not None:
+            return self.crowd_episodes
+        if self.head != "landing" or self.paper_state or self.observe_neighbours:
+            return 0
+        return max(1, round(CROWD_SHARE * self.episodes))
+
+    @property
+    def crowd(self) -> bool:
+        """Whether the run has a crowd stage (and its model a crowd ranker)."""
+        return self.n_crowd_episodes > 0
+
     def stage_timesteps(self, stage: str) -> int:
-        episodes = self.n_prior_episodes if stage == "prior" else self.episodes
+        episodes = {
+            "prior": self.n_prior_episodes,
+            "main": self.episodes,
+            "crowd": self.n_crowd_episodes,
+        }[stage]
         return episodes * self.episode_length
 
     @property
@@ -455,9 +507,9 @@ def env_kwargs(config: TrainConfig, stage: str) -> dict[str, Any]:
         "paper_state": config.paper_state,
         "cpattern": config.cpattern,
         # A fixed C-pattern says what is around the slot already.
-        "neighbours": config.neighbours or stage == "prior" or config.cpattern is not None,
-        "fill": config.fill,
-        "observe_neighbours": config.observe_neighbours,
+        "neighbours": config.neighbours or stage != "main" or config.cpattern is not None,
+        "fill": CROWD_FILL if stage == "crowd" else config.fill,
+        "observe_neighbours": config.observe_neighbours or config.crowd,
         "arm": config.arm,
         "reward_config": replace(config.reward, mode="prior" if stage == "prior" else "main"),
         "episode_length": config.episode_length,
@@ -517,6 +569,8 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
         # Aimed starts without coordinate ascent: the ascent finds where the landing model
         # is wrong rather than better tosses (benchmarks/landing_head.py).
         kwargs.update(landing={}, sweeps=0)
+        if config.crowd:
+            kwargs["crowd"] = {"k": config.crowd_k}
     return kwargs
 
 
@@ -553,6 +607,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         # The same gradient steps per toss whatever the number of parallel simulators.
         gradient_steps=config.gradient_steps * config.n_envs,
         policy_kwargs=policy_kwargs(config, obj),
+        crowd_training=stage == "crowd",
         tensorboard_log=tensorboard_log,
         seed=config.seed,
         device="cpu",
@@ -775,8 +830,9 @@ def train(
             elif previous is not None:
                 # The main stage starts from the prior-knowledge weights (paper III).
                 model.set_parameters(previous.get_parameters(), exact_match=True)
-            elif stage == "main" and (run_dir / "prior.zip").exists():
-                model.set_parameters(str(run_dir / "prior.zip"), exact_match=True, device="cpu")
+            elif stage != "prior" and (run_dir / PREVIOUS[stage]).exists():
+                # Resumed at the start of a stage: the stage before it saved its weights.
+                model.set_parameters(str(run_dir / PREVIOUS[stage]), exact_match=True, device="cpu")
             state = None
             extra = callback_factory(stage) if callback_factory else None
             callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
@@ -792,6 +848,8 @@ def train(
                 # Ctrl-C or a crash: keep what the run had, then let the caller report it.
                 checkpointer.save(model, stage, reward_log)
                 raise
+            # The crowd stage's model is the run's: acting, it explores no more.
+            model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
             # The checkpoint now points at the start of the next stage (or the end).
             checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)

@@ -88,6 +88,41 @@ def test_torchscript_acts_like_the_model(models, head, tmp_path, run_cli):
     assert np.ptp(q) > 1e-3 * scale(q)  # the comparison can tell values apart
 
 
+def test_torchscript_keeps_the_crowd_ranker(tmp_path, run_cli):
+    """A landing critic with a trained crowd ranker: the exported policy chooses as the model
+    does, among boxes and without them."""
+    env = TossEnv(observe_neighbours=True)
+    kwargs = {**HEADS["landing"], "crowd": {"k": 8}}
+    model = BranchingDQN(
+        "MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0,
+        replay_buffer_class=LandingReplayBuffer,
+    )  # fmt: skip
+    gen = th.Generator().manual_seed(1)
+    with th.no_grad():
+        for p in model.policy.parameters():
+            p.normal_(0.0, 0.1, generator=gen)
+    model.q_net.crowd_ready.fill_(True)
+    env.close()
+    model.save(tmp_path / "m.zip")
+    result = run_cli("export", tmp_path / "m.zip", "--format", "torchscript")
+    assert result.returncode == 0, result.stderr
+    exported = th.jit.load(str(tmp_path / "m.pt"))
+    rng = np.random.default_rng(5)
+    obs = rng.uniform(-1, 1, (40, 14)).astype(np.float32)
+    obs[:, 4:12] = rng.integers(-1, 2, (40, 8))
+    obs[:5, 4:12] = 0.0  # no box around these
+    actions, _ = model.predict(obs, deterministic=True)
+    with th.no_grad():
+        got, _ = exported(th.as_tensor(obs))
+        q_net = model.q_net
+        critic = q_net._search(q_net.extract_features(th.as_tensor(obs), q_net.features_extractor))
+    np.testing.assert_array_equal(got.numpy(), actions)
+    # The ranker changed some choices among boxes: the comparison can tell it apart.
+    alone = critic.numpy() + q_net.action_start.numpy()
+    np.testing.assert_array_equal(alone[:5], actions[:5])
+    assert (alone[5:] != actions[5:]).any()
+
+
 @pytest.mark.parametrize(
     "head",
     ["branching", "dueling", pytest.param("sequential", marks=pytest.mark.slow),

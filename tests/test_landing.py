@@ -490,3 +490,130 @@ def test_an_ensemble_acts_on_its_members_mean_and_learns_each():
         ]
     assert total == pytest.approx(sum(each), rel=1e-6)
     assert len(set(each)) == 3
+
+
+def crowd_model(env, **crowd) -> BranchingDQN:
+    """A small landing critic with a crowd ranker, in ``env`` (14-value observation)."""
+    return small_landing_model(env, crowd={"k": 8, "net_arch": [32, 32], **crowd})
+
+
+def test_crowd_ranker_chooses_among_the_critics_best_only_where_a_box_is_around():
+    """Hand-set ranker weights: its logit is the first factor's bin (scaled, plus 1), so where
+    a box stands next to the target it picks the critic's proposal with the largest first
+    bin; with none (or untrained) the critic's own best."""
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    model = crowd_model(env)
+    q_net = model.q_net
+    with th.no_grad():
+        for layer in q_net.crowd_net:
+            if isinstance(layer, th.nn.Linear):
+                layer.weight.zero_()
+                layer.bias.zero_()
+        first, second, last = (m for m in q_net.crowd_net if isinstance(m, th.nn.Linear))
+        first.weight[0, 14] = 1.0  # the first factor's scaled bin comes after the 14 values
+        first.bias[0] = 1.0
+        second.weight[0, 0] = 1.0
+        last.weight[0, 0] = 1.0
+    obs = np.random.default_rng(2).uniform(-1, 1, (6, 14)).astype(np.float32)
+    obs[:, 4:12] = 0.0
+    obs[:3, 6] = 1.0  # a box beside the target in the first three
+    start = np.asarray(q_net.action_start)
+    critic_alone = crowd_model(env)  # same seed: the same critic, no ranker trained
+    critic_alone.q_net.load_state_dict(q_net.state_dict())
+    acted_untrained, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(acted_untrained, critic_alone.predict(obs, deterministic=True)[0])
+    q_net.crowd_ready.fill_(True)
+    acted, _ = model.predict(obs, deterministic=True)
+    with th.no_grad():
+        proposals = q_net.crowd_proposals(th.as_tensor(obs)).numpy()
+    assert proposals.shape == (6, 8, 6)
+    for i in range(6):
+        expected = proposals[i, 0] if i >= 3 else proposals[i, np.argmax(proposals[i, :, 0])]
+        np.testing.assert_array_equal(acted[i] - start, expected)
+    # Its proposals are the critic's 8 best aimed starts, best first.
+    with th.no_grad():
+        pool = q_net.starts_module(
+            q_net.extract_features(th.as_tensor(obs[:1]), q_net.features_extractor),
+            q_net.act_search[0],
+        )
+        values = q_net.critic_values(th.as_tensor(obs[:1]).expand(pool.shape[1], -1), pool[0])
+    np.testing.assert_array_equal(
+        proposals[0], pool[0, values.argsort(descending=True)[:8]].numpy()
+    )
+    env.close()
+
+
+def test_crowd_ranker_learns_a_label_that_couples_the_cells_and_the_action():
+    """In slot exactly when (a box stands left of the target) == (the first bin is in its
+    upper half): the ranker fits it from the buffer (>= 90% right on new rows, chance 50%),
+    and the critic's weights do not move."""
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    model = crowd_model(env)
+    model.crowd_training = True
+    model._setup_learn(1)
+    rng = np.random.default_rng(0)
+
+    def rows(n: int):
+        obs = rng.uniform(-1, 1, (n, 14)).astype(np.float32)
+        obs[:, 4:12] = rng.integers(0, 2, (n, 8))
+        bins = np.stack([rng.integers(k, size=n) for k in NVEC], 1)
+        label = (obs[:, 7] == 1) == (bins[:, 0] >= 14)
+        return obs, bins, label.astype(np.float32)
+
+    obs, bins, label = rows(3000)
+    for o, b, y in zip(obs, bins, label, strict=True):
+        info = {"released": True, "d_z": SHELF_HEIGHT + 0.02, "landing_s": 0.5, "d_x": 0.0,
+                "dx_signed": 0.0, "dy_signed": 0.0, "in_slot": bool(y)}  # fmt: skip
+        model.replay_buffer.add(o[None], o[None], b[None], np.zeros(1), np.zeros(1), [info])
+    critic = [p.detach().clone() for n, p in model.q_net.named_parameters() if "crowd" not in n]
+    model.train(gradient_steps=3000, batch_size=64)
+    assert bool(model.q_net.crowd_ready)
+    after = [p for n, p in model.q_net.named_parameters() if "crowd" not in n]
+    assert all(th.equal(a, b) for a, b in zip(critic, after, strict=True))
+    test_obs, test_bins, test_label = rows(1000)
+    with th.no_grad():
+        logits = model.q_net.crowd_logits(th.as_tensor(test_obs), th.as_tensor(test_bins)[:, None])
+    assert ((logits[:, 0].numpy() > 0) == (test_label > 0.5)).mean() >= 0.9
+    env.close()
+
+
+def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path):
+    env = gym.make("sb3_toss/Toss-v0", neighbours=True, fill=0.5, observe_neighbours=True)
+    model = crowd_model(env)
+    model.crowd_training = True
+    model.learn(64)
+    assert bool(model.q_net.crowd_ready)
+    obs = np.random.default_rng(3).uniform(-1, 1, (16, 14)).astype(np.float32)
+    obs[:, 4:12] = np.random.default_rng(4).integers(-1, 2, (16, 8))
+    acted, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "crowd.zip")
+    loaded = load_toss_model(tmp_path / "crowd.zip")
+    assert loaded.q_net.crowd == {"k": 8, "net_arch": [32, 32], "cells": [4, 12]}
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
+    np.testing.assert_array_equal(
+        BranchingDQN.load(tmp_path / "crowd.zip").predict(obs, deterministic=True)[0], acted
+    )
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "crowd, message",
+    [
+        ({"k": 0}, "crowd k=0 must be a positive integer"),
+        ({"net_arch": [0]}, "crowd net_arch=\\[0\\]"),
+        ({"cells": [4, 20]}, "crowd cells=\\[4, 20\\]"),
+        ({"size": 3}, "expected a dict with keys among"),
+    ],
+)
+def test_crowd_ranker_options_are_checked(crowd, message):
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    with pytest.raises(UsageError, match=message):
+        crowd_model(env, **crowd)
+    with pytest.raises(UsageError, match="needs landing"):
+        BranchingDQN("MlpPolicy", env, device="cpu", policy_kwargs={"head": "critic", "crowd": {}})
+    with pytest.raises(UsageError, match="crowd_training=True needs a crowd ranker"):
+        BranchingDQN(
+            "MlpPolicy", env, device="cpu", crowd_training=True,
+            replay_buffer_class=LandingReplayBuffer, policy_kwargs=landing_kwargs(),
+        )  # fmt: skip
+    env.close()

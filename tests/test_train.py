@@ -83,11 +83,32 @@ def test_config_round_trip(tmp_path):
         ),
         ({"fill": "half"}, "fill='half' must be a finite number"),
         ({"neighbours": "no"}, "neighbours='no' must be true or false"),
+        ({"crowd_episodes": -1}, "crowd_episodes=-1 must be 0 or more"),
+        ({"crowd_episodes": 0.5}, "crowd_episodes=0.5 must be an integer or null"),
+        ({"crowd_k": 0}, "crowd_k=0 must be a positive integer"),
+        ({"crowd_k": "all"}, "crowd_k='all' must be an integer"),
+        ({"head": "critic", "crowd_episodes": 5}, "crowd_episodes=5 needs head='landing'"),
+        ({"paper_state": True, "crowd_episodes": 5}, "crowd_episodes=5 needs paper_state=False"),
+        (
+            {"observe_neighbours": True, "crowd_episodes": 5},
+            "crowd_episodes=5 needs observe_neighbours=False",
+        ),
     ],
 )
 def test_config_rejects_bad_values(changes, message):
     with pytest.raises(ValueError, match=message):
         replace(TINY, **changes)
+
+
+def test_crowd_stage_default_follows_the_learner():
+    """The landing critic on the target-conditioned state gets a crowd stage of 0.4 of the
+    main stage's episodes; the paper state, the other heads and a seeing critic none."""
+    assert TrainConfig().n_crowd_episodes == 400
+    assert replace(TINY, episodes=1).n_crowd_episodes == 1  # at least one
+    assert TrainConfig(paper_state=True).n_crowd_episodes == 0
+    assert TrainConfig(head="critic").n_crowd_episodes == 0
+    assert TrainConfig(observe_neighbours=True).n_crowd_episodes == 0
+    assert TrainConfig(crowd_episodes=7).stage_timesteps("crowd") == 210
 
 
 def test_config_file_errors(tmp_path):
@@ -109,6 +130,7 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     log = pd.read_csv(tmp_path / "rewards.csv")
     assert (log["stage"] == "prior").sum() == 10
     assert (log["stage"] == "main").sum() == 20
+    assert (log["stage"] == "crowd").sum() == 10  # 0.4 of the main stage's 2 episodes, >= 1
     assert np.isfinite(log["reward"]).all()
     assert {f"a{k}" for k in range(6)} <= set(log.columns)
     assert TrainConfig.load(tmp_path / "config.json") == TINY
@@ -116,10 +138,36 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     # The default learner: the critic with the swing's ballistic landing as an input.
     assert loaded.q_net.head == "critic"
     assert loaded.q_net.action_features == "toss-ballistic"
-    obs = np.zeros((3, 6), dtype=np.float32)
+    # The crowd ranker, trained: the observation codes the eight cells around the target.
+    assert loaded.q_net.crowd["k"] == 32 and bool(loaded.q_net.crowd_ready)
+    assert not loaded.crowd_training
+    obs = np.zeros((3, 14), dtype=np.float32)
+    obs[1, 4:12] = 1.0  # boxes all around: the ranker chooses
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
+
+
+def test_crowd_stage_trains_the_ranker_and_leaves_the_critic_as_the_main_stage_made_it(
+    tmp_path,
+):
+    """The critic does not read the cells the crowd stage adds to the observation: its
+    weights after a run with the crowd stage are those of the same run without it."""
+    config = replace(TINY, prior_episodes=0)
+    with_crowd = train(config, tmp_path / "crowd", progress_bar=False)
+    without = train(replace(config, crowd_episodes=0), tmp_path / "plain", progress_bar=False)
+    assert with_crowd.observation_space.shape == (14,)
+    assert without.observation_space.shape == (6,) and without.q_net.crowd is None
+    crowd_state = with_crowd.q_net.state_dict()
+    plain_state = without.q_net.state_dict()
+    assert {k for k in crowd_state if not k.startswith("crowd")} == set(plain_state)
+    for name, value in plain_state.items():
+        assert th.equal(crowd_state[name], value), name
+    log = pd.read_csv(tmp_path / "crowd" / "rewards.csv")
+    plain_log = pd.read_csv(tmp_path / "plain" / "rewards.csv")
+    pd.testing.assert_frame_equal(log[log["stage"] == "main"], plain_log)
+    # The crowd stage's tosses were among boxes: C-patterns with movable neighbours.
+    assert log.loc[log["stage"] == "crowd", "cpattern"].str.contains("M[1-4]").any()
 
 
 def test_aimed_search_when_acting_leaves_training_bit_identical(tmp_path):
@@ -156,7 +204,7 @@ def test_train_the_landing_head(tmp_path):
     assert model.q_net.starts_in_training and model.q_net.search_starts["name"] == "toss-aimed"
     assert model.replay_buffer_class is LandingReplayBuffer
     log = pd.read_csv(tmp_path / "rewards.csv")
-    assert len(log) == 30 and log.landing_s.notna().all()
+    assert len(log) == 40 and log.landing_s.notna().all()  # prior 10, main 20, crowd 10
 
 
 def test_train_sequential_heads_on_the_full_arm(tmp_path):
@@ -199,7 +247,7 @@ def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
                 raise KeyboardInterrupt
             return True
 
-    config = replace(TINY, prior_episodes=0)
+    config = replace(TINY, prior_episodes=0, crowd_episodes=0)
     with pytest.raises(KeyboardInterrupt):
         train(config, tmp_path, progress_bar=False, callback_factory=lambda s: [Interrupt()])
     ckpt = tmp_path / "checkpoint"
@@ -222,10 +270,40 @@ def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
         train(config, tmp_path, resume=True, progress_bar=False)
 
 
+def test_interrupted_crowd_stage_resumes_from_its_checkpoint(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == 4:
+                raise KeyboardInterrupt
+            return True
+
+    config = replace(TINY, prior_episodes=0)
+
+    def interrupt_crowd(stage: str) -> list:
+        return [Interrupt()] if stage == "crowd" else []
+
+    with pytest.raises(KeyboardInterrupt):
+        train(config, tmp_path, progress_bar=False, callback_factory=interrupt_crowd)
+    state = json.loads((tmp_path / "checkpoint" / "state.json").read_text())
+    assert state["stage"] == "crowd" and state["timesteps"] == 4
+    # The main stage's model stays usable meanwhile: its ranker is not trained, so the
+    # critic acts alone.
+    main = BranchingDQN.load(tmp_path / "model.zip")
+    assert not bool(main.q_net.crowd_ready)
+    model = train(config, tmp_path, resume=True, progress_bar=False)
+    assert model.num_timesteps == 10 and bool(model.q_net.crowd_ready)
+    log = pd.read_csv(tmp_path / "rewards.csv")
+    assert (log["stage"] == "main").sum() == 20 and (log["stage"] == "crowd").sum() == 10
+    assert not log.duplicated(["stage", "env", "timestep"]).any()
+
+
 def test_train_two_envs(tmp_path):
-    model = train(replace(TINY, n_envs=2, prior_episodes=0), tmp_path, progress_bar=False)
-    assert model.num_timesteps == 20
-    assert set(pd.read_csv(tmp_path / "rewards.csv")["env"]) == {0, 1}
+    train(replace(TINY, n_envs=2, prior_episodes=0), tmp_path, progress_bar=False)
+    log = pd.read_csv(tmp_path / "rewards.csv")
+    assert (log["stage"] == "main").sum() == 20 and (log["stage"] == "crowd").sum() == 10
+    assert set(log["env"]) == {0, 1}
 
 
 def test_cli_train_short_run(tmp_path, run_cli):
@@ -440,7 +518,13 @@ def test_main_stage_without_movable_neighbours_by_default():
     assert env_kwargs(replace(config, neighbours=True), "main")["neighbours"] is True
     assert env_kwargs(config, "main")["fill"] == 0.0
     assert env_kwargs(replace(config, fill=0.5), "prior")["fill"] == 0.5
-    assert env_kwargs(config, "main")["observe_neighbours"] is False
+    # The crowd ranker reads the neighbourhood (the critic does not): every stage shows it.
+    assert env_kwargs(config, "main")["observe_neighbours"] is True
+    plain = replace(config, crowd_episodes=0)
+    assert env_kwargs(plain, "main")["observe_neighbours"] is False
+    # The crowd stage: the 12 C-patterns among the determinator's half-filled scenes.
+    assert env_kwargs(config, "crowd")["neighbours"] is True
+    assert env_kwargs(config, "crowd")["fill"] == 0.5
     # A toss seen with its neighbourhood is not relabelled for other slots.
     assert replace(config, head="critic", observe_neighbours=True).relabel == 0.0
     assert replace(config, head="critic").relabel == 0.8

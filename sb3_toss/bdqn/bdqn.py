@@ -100,6 +100,10 @@ class BranchingDQN(DQN):
         starts the greedy search of the TD target's next action tries (fewer than the
         policy's, as it runs on every minibatch)
     :param target_sweeps: Rounds of coordinate ascent of that search
+    :param crowd_training: With ``policy_kwargs={"crowd": {...}}``: learn the crowd ranker
+        alone. Exploring actions are drawn uniformly from the landing critic's ``k`` best
+        (epsilon is not used), and each gradient step fits the ranker to whether those
+        tosses landed in the slot (cross-entropy); the critic is left as it is
     :param stats_window_size: Window size for the rollout logging, specifying the number of
         episodes to average the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -145,6 +149,7 @@ class BranchingDQN(DQN):
         local_noise: float = 0.0,
         target_candidates: int = 32,
         target_sweeps: int = 1,
+        crowd_training: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -215,6 +220,7 @@ class BranchingDQN(DQN):
             )
         self.target_candidates = int(target_candidates)
         self.target_sweeps = int(target_sweeps)
+        self.crowd_training = bool(crowd_training)
 
         if _init_setup_model:
             self._setup_model()
@@ -224,6 +230,10 @@ class BranchingDQN(DQN):
         # Up front rather than at the first gradient step, hundreds of tosses in.
         if self.q_net.landing is not None and not hasattr(self.replay_buffer, "landings"):
             raise UsageError(_NEEDS_LANDINGS)
+        if self.crowd_training and self.q_net.crowd is None:
+            raise UsageError(
+                'crowd_training=True needs a crowd ranker: policy_kwargs={"crowd": {}}'
+            )
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)
@@ -235,6 +245,8 @@ class BranchingDQN(DQN):
             "sequential": self._sequential_loss,
             "critic": self._critic_loss if self.q_net.landing is None else self._landing_loss,
         }[self.q_net.head]
+        if self.crowd_training:
+            branch_loss = self._crowd_loss
         # Walking the module tree for parameters() costs ~0.1 ms, so do it once per call,
         # not once per gradient step.
         parameters = list(self.policy.parameters())
@@ -252,6 +264,9 @@ class BranchingDQN(DQN):
             self.policy.optimizer.step()
 
         self._n_updates += gradient_steps
+        if self.crowd_training and gradient_steps > 0:
+            for net in (self.q_net, self.q_net_target):
+                net.crowd_ready.fill_(True)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
@@ -361,6 +376,16 @@ class BranchingDQN(DQN):
         outs, prior = q_net.all_landing_outputs(data.observations, indices)
         return sum(self._member_landing_loss(out, prior, landings) for out in outs)
 
+    def _crowd_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
+        """Cross-entropy of the crowd ranker against whether each toss landed in its slot.
+        Only the ranker's weights get gradients: the critic is not part of this loss."""
+        landings = getattr(data, "landings", None)
+        if landings is None:
+            raise UsageError(_NEEDS_LANDINGS)
+        indices = (data.actions.long() - self.q_net.action_start).unsqueeze(1)
+        logits = self.q_net.crowd_logits(data.observations, indices).squeeze(1)
+        return F.binary_cross_entropy_with_logits(logits, landings[:, -1])
+
     def _member_landing_loss(
         self, out: th.Tensor, prior: th.Tensor, landings: th.Tensor
     ) -> th.Tensor:
@@ -410,6 +435,8 @@ class BranchingDQN(DQN):
         :return: the model's action, of shape ``(n_factors,)`` or ``(n_envs, n_factors)``, and
             the next state (used in recurrent policies)
         """
+        if self.crowd_training and not deterministic:
+            return self._crowd_explore(observation), state
         action, state = self.policy.predict(observation, state, episode_start, deterministic)
         action = action.astype(np.int64, copy=False)
         if deterministic or (self.exploration_rate <= 0.0 and self.local_noise <= 0.0):
@@ -437,6 +464,14 @@ class BranchingDQN(DQN):
         random_action = self.action_space.start + rng.integers(nvec, size=(n_batch, n_factors))
         mixed = np.where(explore, random_action, greedy).astype(np.int64, copy=False)
         return mixed.reshape(action.shape), state
+
+    def _crowd_explore(self, observation: np.ndarray) -> np.ndarray:
+        """One of the landing critic's ``k`` best actions per observation, drawn uniformly."""
+        obs, vectorized = self.policy.obs_to_tensor(observation)
+        with th.no_grad():
+            bins = self.q_net.crowd_sample(obs) + self.q_net.action_start
+        action = bins.cpu().numpy().astype(np.int64)
+        return action if vectorized else action[0]
 
     def learn(
         self: SelfBranchingDQN,

@@ -63,6 +63,47 @@ HISTOGRAM_SPAN = (0.40, 0.15)
 LOG_VAR_RANGE = (-12.0, 4.0)
 
 
+#: A crowd ranker's defaults: the landing critic's best ``k`` actions it ranks, its hidden
+#: layers, and where the observation codes the target's neighbourhood (columns
+#: ``cells[0]:cells[1]``: Toss-v0's ``observe_neighbours`` layout, 1 where a box stands)
+CROWD_DEFAULTS: dict[str, Any] = {"k": 32, "net_arch": [128, 128], "cells": [4, 12]}
+
+
+def _check_crowd(
+    crowd: Any, landing: Any, observation_space: spaces.Space
+) -> dict[str, Any] | None:
+    """A ``crowd`` spec with its defaults filled in (``None``: no crowd ranker)."""
+    if crowd is None:
+        return None
+    if not isinstance(crowd, dict) or not set(crowd) <= set(CROWD_DEFAULTS):
+        raise UsageError(
+            f"crowd={crowd!r}: expected a dict with keys among {sorted(CROWD_DEFAULTS)}"
+        )
+    if landing is None:
+        raise UsageError("crowd=... ranks a landing critic's actions: it needs landing=...")
+    spec = {**CROWD_DEFAULTS, **crowd}
+    k, arch, cells = spec["k"], spec["net_arch"], spec["cells"]
+    shape = getattr(observation_space, "shape", None)
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise UsageError(f"crowd k={k!r} must be a positive integer")
+    if not isinstance(arch, (list, tuple)) or not all(
+        isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in arch
+    ):
+        raise UsageError(f"crowd net_arch={arch!r} must be a list of positive layer sizes")
+    if (
+        not isinstance(cells, (list, tuple))
+        or len(cells) != 2
+        or shape is None
+        or len(shape) != 1
+        or not 0 <= cells[0] < cells[1] < shape[0]
+    ):
+        raise UsageError(
+            f"crowd cells={cells!r}: need [start, stop] columns inside the {shape} observation, "
+            "the target's after them (Toss-v0 with observe_neighbours=True: [4, 12])"
+        )
+    return {"k": int(k), "net_arch": [int(v) for v in arch], "cells": [int(c) for c in cells]}
+
+
 def _normal_cdf(x: th.Tensor) -> th.Tensor:
     # Through erf rather than torch.special.ndtr: ONNX exports erf.
     return 0.5 * (1.0 + th.erf(x * 0.7071067811865476))
@@ -259,6 +300,14 @@ class BranchingQNetwork(BasePolicy):
         the plane are Gaussians, or with ``{"bin": width}`` histograms of that bin width (m)
         over :data:`HISTOGRAM_SPAN`, trained by cross-entropy (HL-Gauss), which can take any
         shape: bounces that end short or long of the slot
+    :param crowd: a crowd ranker for a landing critic (``{"k": ..., "net_arch": ...,
+        "cells": ...}``, defaults :data:`CROWD_DEFAULTS`): the critic no longer sees the
+        observation's neighbourhood columns, and when a box stands in one of them the
+        deterministic action is the one of the critic's ``k`` best that a small classifier
+        of the whole observation and the action rates most likely to land in the slot.
+        Trained on tosses among boxes only (:meth:`~sb3_toss.bdqn.BranchingDQN.train_crowd`);
+        with no box around the target, or before the ranker has been trained, the critic
+        acts alone
     """
 
     action_space: spaces.MultiDiscrete
@@ -286,9 +335,11 @@ class BranchingQNetwork(BasePolicy):
         search_starts: dict[str, Any] | None = None,
         starts_in_training: bool = False,
         landing: dict[str, Any] | None = None,
+        crowd: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         window, bin_width = _check_landing(landing, head, search_starts, n_critics, anchors)
+        crowd = _check_crowd(crowd, landing, observation_space)
         if search_starts is not None and head != "critic":
             raise UsageError(f"search_starts={search_starts!r} needs head='critic'")
         if (act_candidates is not None and int(act_candidates) < 1) or (
@@ -344,6 +395,7 @@ class BranchingQNetwork(BasePolicy):
         self.starts_module = make_search_starts(search_starts) if search_starts else None
         self.starts_in_training = bool(starts_in_training)
         self.landing = dict(landing) if landing is not None else None
+        self.crowd = crowd
         self.landing_window = window
         self.landing_bin = bin_width
         n_landing = LANDING_OUTPUTS
@@ -366,10 +418,13 @@ class BranchingQNetwork(BasePolicy):
         # Inputs a sequential head gets for the choices before it.
         code_width = offsets if prefix_code == "onehot" else np.arange(len(nvec))
 
-        # The critic's torso sees the action too: one input per factor.
-        torso_in = self.features_dim + (len(nvec) if head == "critic" else 0)
+        # The critic's torso sees the action too: one input per factor; a critic with a crowd
+        # ranker does not see the neighbourhood's columns.
+        cells = crowd["cells"][1] - crowd["cells"][0] if crowd is not None else 0
+        action_in = len(nvec) if head == "critic" else 0
         if features is not None:
-            torso_in += int(features(th.zeros(1, len(nvec), dtype=th.long)).shape[-1])
+            action_in += int(features(th.zeros(1, len(nvec), dtype=th.long)).shape[-1])
+        torso_in = self.features_dim - cells + action_in
         self.torso = nn.Sequential(*create_mlp(torso_in, -1, net_arch, activation_fn))
         last_dim = net_arch[-1] if len(net_arch) > 0 else torso_in
         self.latent_dim = last_dim
@@ -396,6 +451,19 @@ class BranchingQNetwork(BasePolicy):
                 for d in range(self.n_branches)
             )
         self.value_head = nn.Linear(last_dim, 1) if dueling else None
+        # The crowd ranker: a logit of landing in the slot among the boxes the whole
+        # observation shows, for an action (its bins and features).
+        self.crowd_net = (
+            nn.Sequential(
+                *create_mlp(self.features_dim + action_in, 1, crowd["net_arch"], activation_fn)
+            )
+            if crowd is not None
+            else None
+        )
+        if crowd is not None:
+            # Saved with the weights: an untrained ranker (a model saved before its crowd
+            # stage) leaves every action to the critic.
+            self.register_buffer("crowd_ready", th.tensor(False))
 
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
         self.register_buffer("nvec", th.as_tensor(nvec), persistent=False)
@@ -435,6 +503,64 @@ class BranchingQNetwork(BasePolicy):
                 # refresh they repeat the first fixed starts.
                 anchor = start[th.arange(self.anchors) % self.candidates].clone()
                 self.register_buffer("anchor_actions", anchor)
+
+    def extract_features(
+        self, obs: PyTorchObs, features_extractor: BaseFeaturesExtractor
+    ) -> th.Tensor:
+        """The features every head reads; with a crowd ranker, without the neighbourhood's
+        columns (the critic learns in an empty container, where they tell it nothing)."""
+        features = super().extract_features(obs, features_extractor)
+        if self.crowd is None:
+            return features
+        start, stop = self.crowd["cells"]
+        return th.cat([features[:, :start], features[:, stop:]], dim=1)
+
+    def crowd_logits(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
+        """
+        The crowd ranker's logit that each action lands the box in the slot among the boxes
+        the observation shows.
+
+        :param obs: Observation
+        :param indices: 0-based bins, shape ``(batch, k, n_branches)``
+        :return: Tensor of shape ``(batch, k)``
+        """
+        full = super().extract_features(obs, self.features_extractor)
+        code, _ = self._action_code(indices, full.dtype)
+        rows = full.unsqueeze(1).expand(-1, indices.shape[1], -1)
+        return self.crowd_net(th.cat([rows, code], dim=2)).squeeze(-1)
+
+    def crowded(self, obs: PyTorchObs) -> th.Tensor:
+        """Whether a box stands in one of the target's neighbouring cells, shape (batch,)."""
+        start, stop = self.crowd["cells"]
+        full = super().extract_features(obs, self.features_extractor)
+        return (full[:, start:stop] > 0.5).any(dim=1)
+
+    def crowd_proposals(self, obs: PyTorchObs) -> th.Tensor:
+        """The landing critic's ``k`` best aimed starts, best first: (batch, k, n_branches)."""
+        features = self.extract_features(obs, self.features_extractor)
+        start = self.starts_module(features, self.act_search[0])
+        if self.anchors:
+            start = th.cat([start, self.anchor_actions.expand(start.shape[0], -1, -1)], dim=1)
+        q = self._critic(features, start)
+        top = q.topk(min(self.crowd["k"], q.shape[1]), dim=1).indices
+        return start.gather(1, top.unsqueeze(-1).expand(-1, -1, self.n_branches))
+
+    def crowd_sample(self, obs: PyTorchObs) -> th.Tensor:
+        """One of the critic's ``k`` best actions drawn uniformly per observation (the crowd
+        ranker's training data): 0-based bins, shape (batch, n_branches)."""
+        proposals = self.crowd_proposals(obs)
+        pick = th.randint(proposals.shape[1], (proposals.shape[0],), device=proposals.device)
+        return proposals[th.arange(proposals.shape[0], device=proposals.device), pick]
+
+    def _crowd_pick(self, obs: PyTorchObs, best: th.Tensor) -> th.Tensor:
+        """``best`` where no box is around the target, else the ranker's choice among the
+        critic's ``k`` best."""
+        proposals = self.crowd_proposals(obs)
+        index = self.crowd_logits(obs, proposals).max(dim=1).indices
+        index = index.view(-1, 1, 1).expand(-1, 1, self.n_branches)
+        chosen = proposals.gather(1, index).squeeze(1)
+        use = self.crowded(obs) & self.crowd_ready
+        return th.where(use.unsqueeze(1), chosen, best)
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:
         """The shared torso's output."""
@@ -503,7 +629,10 @@ class BranchingQNetwork(BasePolicy):
         :return: 0-based bins, shape ``(batch, n_branches)``
         """
         features = self.extract_features(obs, self.features_extractor)
-        return self._search(features, candidates, sweeps, acting)
+        best = self._search(features, candidates, sweeps, acting)
+        if self.crowd is not None and acting:
+            best = self._crowd_pick(obs, best)
+        return best
 
     def _critic(self, features: th.Tensor, indices: th.Tensor, each: bool = False) -> th.Tensor:
         """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
@@ -750,6 +879,8 @@ class BranchingQNetwork(BasePolicy):
                 act_sweeps=self.act_sweeps,
                 search_starts=self.search_starts,
                 starts_in_training=self.starts_in_training,
+                landing=self.landing,
+                crowd=self.crowd,
             )
         )
         return data
@@ -794,6 +925,7 @@ class BranchingDQNPolicy(DQNPolicy):
     :param search_starts: Search starts from the observation, see :class:`BranchingQNetwork`
     :param starts_in_training: ``search_starts`` in training's search too
     :param landing: a landing critic, see :class:`BranchingQNetwork`
+    :param crowd: a crowd ranker for the landing critic, see :class:`BranchingQNetwork`
     """
 
     q_net: BranchingQNetwork
@@ -825,6 +957,7 @@ class BranchingDQNPolicy(DQNPolicy):
         search_starts: dict[str, Any] | None = None,
         starts_in_training: bool = False,
         landing: dict[str, Any] | None = None,
+        crowd: dict[str, Any] | None = None,
     ) -> None:
         check_multidiscrete(action_space, type(self).__name__)
         # Set before DQNPolicy.__init__, which builds the networks through make_q_net.
@@ -843,6 +976,7 @@ class BranchingDQNPolicy(DQNPolicy):
             "search_starts": search_starts,
             "starts_in_training": starts_in_training,
             "landing": landing,
+            "crowd": crowd,
         }
         super().__init__(
             observation_space,

@@ -252,7 +252,10 @@ def run(args: argparse.Namespace) -> int:
     # The networks are small: one thread is fastest and leaves the cores to the simulators.
     th.set_num_threads(1)
 
-    stages = f"{config.n_prior_episodes} prior + {config.episodes} main episodes"
+    stages = f"{config.n_prior_episodes} prior + {config.episodes} main"
+    if config.crowd:
+        stages += f" + {config.n_crowd_episodes} crowd"
+    stages += " episodes"
     print(
         f"training {config.label}: {stages} x {config.episode_length} tosses, "
         f"{config.n_envs} env(s), seed {config.seed} -> {run_dir}"
