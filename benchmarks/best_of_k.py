@@ -4,7 +4,7 @@ In each of the determinator's scenes (``sb3-toss pt-table``'s, half the further 
 filled) with its grasp, the landing critic's K best actions by its own value and K random
 aimed starts are each tossed in that very scene.
 
-Printed per C-pattern: the greedy action's in-slot share, the share of scenes where one of
+Printed per C-pattern: the critic's own best action's in-slot share (a crowd ranker's choice is not asked), the share of scenes where one of
 the critic's best 4 / best K lands in the slot, the mean over those K, and the same for K
 random aimed starts (actions whose ballistic landing is at the target).
 
@@ -22,7 +22,7 @@ from sb3_toss.commands.pt_table import PT_TABLE_SEED
 from sb3_toss.envs.arrangement import evaluation_set
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
-from sb3_toss.envs.toss_env import action_to_angles, make_observation
+from sb3_toss.envs.toss_env import action_to_angles, make_observation, observes_neighbours
 
 POOL = 2048  # aimed starts the critic ranks, as many as its search tries
 
@@ -30,7 +30,7 @@ POOL = 2048  # aimed starts the critic ranks, as many as its search tries
 def main() -> None:
     parser = scene_parser(
         __doc__,
-        "a Toss-v0 landing-critic model (.zip), 6-value state",
+        "a Toss-v0 landing-critic model (.zip), target-conditioned",
         ["C1F1M0", "C3F1M2", "C4F2M2"],
     )
     parser.add_argument("--k", type=int, default=32, help="actions tossed per scene and kind")
@@ -40,8 +40,9 @@ def main() -> None:
         parser.error(f"--k {args.k} must be at least 4 and --scenes {args.scenes} at least 1")
     patterns, obj, model = scene_inputs(parser, args)
     q_net = model.q_net
-    if model.observation_space.shape != (6,) or getattr(q_net, "landing", None) is None:
-        parser.error(f"{args.model}: not a landing critic on the 6-value state")
+    if model.observation_space.shape == (4,) or getattr(q_net, "landing", None) is None:
+        parser.error(f"{args.model}: not a target-conditioned landing critic")
+    seeing = observes_neighbours(model)
     th.set_num_threads(1)
     generator = th.Generator().manual_seed(args.seed)
     start = np.asarray(q_net.action_start)
@@ -56,7 +57,9 @@ def main() -> None:
         rows = []
         for env in evaluation_set(obj, args.scenes, PT_TABLE_SEED + args.seed, patterns=[pattern]):
             grasp = env.grasp_for(obj, 0)
-            obs = th.as_tensor(make_observation(grasp, obj, world.grid, env.slot, False)[None])
+            occupancy = env.occupancy if seeing else None
+            obs = make_observation(grasp, obj, world.grid, env.slot, False, occupancy)
+            obs = th.as_tensor(obs[None])
             with th.no_grad():
                 features = q_net.extract_features(obs, q_net.features_extractor)
                 pool = q_net.starts_module(features, POOL)

@@ -1,0 +1,184 @@
+"""
+Can a classifier tell which of the landing critic's best tosses lands among boxes? The
+offline loop behind the crowd ranker (``TrainConfig.crowd_episodes``).
+
+In scenes of the 12 C-patterns with half the further slots filled (the determinator's
+kind), the critic's ``K`` best aimed actions are each tossed once in physics: training
+scenes from their own seed, test scenes from ``sb3-toss pt-table``'s. Rankers fitted to the
+training tosses (an MLP as the crowd stage's, on several seeds) then choose one of the K in
+each test scene, and the toss it chose is looked up. Printed per C-pattern, in slot: the
+critic's greedy action, a ranker that sees the eight cells around the target, one that does
+not (the control: the same data, no neighbourhood), and the best of the K (an oracle), with
+the mean over the 12 and the Spearman correlation with the paper's Table I.
+
+Usage::
+
+    python benchmarks/crowd_offline.py report/seed0/runs/O1/model.zip --object O1 \\
+        --train-scenes 60 --test-scenes 20 --k 32 --seeds 3
+"""
+
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from crowded_scenes import scene_inputs, scene_parser
+from stable_baselines3.common.torch_layers import create_mlp
+
+from sb3_toss.commands.pt_table import PT_TABLE_SEED
+from sb3_toss.envs.arrangement import evaluation_set
+from sb3_toss.envs.scene import World
+from sb3_toss.envs.toss import execute_toss
+from sb3_toss.envs.toss_env import (
+    action_to_angles,
+    make_observation,
+    neighbourhood_code,
+    observes_neighbours,
+)
+from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
+
+TRAIN_SEED = 100  # training scenes, apart from pt-table's (7) and the 48 environments'
+
+
+def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]:
+    """Every one of the critic's ``k`` best actions tossed once in each scene."""
+    q_net = model.q_net
+    seeing = observes_neighbours(model)
+    start = np.asarray(q_net.action_start)
+    world = World(obj, arm="hand")
+    rows: dict[str, list] = {"grasp_target": [], "cells": [], "bins": [], "in_slot": []}
+    rows.update(feat=[], pattern=[], scene=[], rank=[])
+    for index, env in enumerate(evaluation_set(obj, scenes, seed)):
+        grasp = env.grasp_for(obj, 0)
+        occupancy = env.occupancy if seeing else None
+        obs = make_observation(grasp, obj, world.grid, env.slot, False, occupancy)
+        with th.no_grad():
+            obs_t = th.as_tensor(obs[None])
+            features = q_net.extract_features(obs_t, q_net.features_extractor)
+            pool = q_net.starts_module(features, q_net.act_search[0])[0]
+            values = q_net.critic_values(obs_t.expand(len(pool), -1), pool)
+            best = pool[th.argsort(values, descending=True)[:k]]
+            feat = q_net.features_module(best).float().numpy()
+        cells = neighbourhood_code(env.occupancy, env.slot)
+        grasp_target = np.concatenate([obs[:4], obs[-2:]])
+        for rank, bins in enumerate(best.numpy()):
+            neighbours = world.reset(env.occupancy)
+            out = execute_toss(world, env.slot, grasp, *action_to_angles(bins + start), neighbours)
+            for key, value in zip(
+                rows,
+                (
+                    grasp_target,
+                    cells,
+                    bins,
+                    out.in_slot,
+                    feat[rank],
+                    env.cpattern.name,
+                    index,
+                    rank,
+                ),
+                strict=True,
+            ):
+                rows[key].append(value)
+    world.close()
+    return {key: np.array(value) for key, value in rows.items()}
+
+
+def inputs(data: dict[str, np.ndarray], cells: bool) -> th.Tensor:
+    """The ranker's inputs: grasp and target, the cells (or not), the bins scaled to
+    [-1, 1] and the action's ballistic features, as the crowd stage's ranker takes them."""
+    nvec = np.array([28, 22, 16, 21, 15, 18]) - 1
+    parts = [data["grasp_target"], 2.0 * data["bins"] / nvec - 1.0, data["feat"]]
+    if cells:
+        parts.insert(1, data["cells"])
+    return th.as_tensor(np.concatenate(parts, axis=1), dtype=th.float32)
+
+
+def fit(x: th.Tensor, y: th.Tensor, seed: int) -> th.nn.Module:
+    """An MLP [128, 128] fitted by cross-entropy with Adam (1e-3, minibatches of 64), one
+    gradient step per toss, as the crowd stage does."""
+    th.manual_seed(seed)
+    net = th.nn.Sequential(*create_mlp(x.shape[1], 1, [128, 128]))
+    optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
+    for _ in range(len(x)):
+        batch = th.randint(len(x), (64,))
+        loss = th.nn.functional.binary_cross_entropy_with_logits(net(x[batch])[:, 0], y[batch])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return net
+
+
+def rates(data: dict[str, np.ndarray], score: np.ndarray) -> dict[str, float]:
+    """In slot per C-pattern when each scene tosses its highest-scored action."""
+    chosen: dict[str, list[bool]] = {}
+    for scene in np.unique(data["scene"]):
+        rows = np.flatnonzero(data["scene"] == scene)
+        pick = rows[np.argmax(score[rows])]
+        chosen.setdefault(str(data["pattern"][pick]), []).append(bool(data["in_slot"][pick]))
+    return {p: float(np.mean(v)) for p, v in chosen.items()}
+
+
+def main() -> None:
+    parser = scene_parser(__doc__, "a Toss-v0 landing-critic model (.zip)", [])
+    parser.add_argument("--train-scenes", type=int, default=60, help="per C-pattern")
+    parser.add_argument("--test-scenes", type=int, default=20, help="per C-pattern")
+    parser.add_argument("--k", type=int, default=32, help="the critic's best actions per scene")
+    parser.add_argument("--seeds", type=int, default=3, help="ranker seeds")
+    parser.add_argument("--cache", help="folder for the tossed data (reused when present)")
+    args = parser.parse_args()
+    if min(args.train_scenes, args.test_scenes, args.k, args.seeds) < 1:
+        parser.error("--train-scenes, --test-scenes, --k and --seeds must be at least 1")
+    _, obj, model = scene_inputs(parser, args)
+    if getattr(model.q_net, "landing", None) is None or model.observation_space.shape == (4,):
+        parser.error(f"{args.model}: not a target-conditioned landing critic")
+    th.set_num_threads(1)
+    sets = {}
+    for name, scenes, seed in (
+        ("train", args.train_scenes, TRAIN_SEED + args.seed),
+        ("test", args.test_scenes, PT_TABLE_SEED + args.seed),
+    ):
+        path = (
+            Path(args.cache) / f"{obj.name}_{name}_{scenes}_{seed}_{args.k}.npz"
+            if args.cache
+            else None
+        )
+        if path is not None and path.exists():
+            sets[name] = dict(np.load(path))
+            continue
+        sets[name] = collect(model, obj, scenes, seed, args.k)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(path, **sets[name])
+    train, test = sets["train"], sets["test"]
+    print(
+        f"{len(train['in_slot'])} training tosses ({train['in_slot'].mean():.0%} in slot), "
+        f"{len(test['in_slot'])} test tosses, K = {args.k}"
+    )
+    columns = {
+        "greedy": [rates(test, -test["rank"].astype(float))],
+        "oracle (best of K)": [rates(test, test["in_slot"].astype(float))],
+    }
+    y = th.as_tensor(train["in_slot"], dtype=th.float32)
+    for label, cells in (("ranker with the cells", True), ("ranker without them", False)):
+        x, x_test = inputs(train, cells), inputs(test, cells)
+        for seed in range(args.seeds):
+            net = fit(x, y, seed)
+            with th.no_grad():
+                score = net(x_test)[:, 0].numpy()
+            columns.setdefault(label, []).append(rates(test, score))
+    paper = paper_table()
+    measured = [p for p in ALL_CPATTERNS if paper[p] is not None]
+    print(f"{'C-pattern':10s}" + "".join(f"{c:>24s}" for c in columns))
+    for p in ALL_CPATTERNS:
+        cells = [np.mean([r[p.name] for r in runs]) for runs in columns.values()]
+        print(f"{p.name:10s}" + "".join(f"{v:>24.0%}" for v in cells))
+    means, rhos = [], []
+    for runs in columns.values():
+        means.append(np.mean([np.mean(list(r.values())) for r in runs]))
+        rho = [spearman([r[p.name] for p in measured], [paper[p] for p in measured]) for r in runs]
+        rhos.append(f"{np.mean(rho):.2f} [{min(rho):.2f}, {max(rho):.2f}]")
+    print(f"{'mean':10s}" + "".join(f"{v:>24.1%}" for v in means))
+    print(f"{'Spearman':10s}" + "".join(f"{v:>24s}" for v in rhos))
+
+
+if __name__ == "__main__":
+    main()
