@@ -4,9 +4,10 @@ In each of the determinator's scenes (``sb3-toss pt-table``'s, half the further 
 filled) with its grasp, the landing critic's K best actions by its own value and K random
 aimed starts are each tossed in that very scene.
 
-Printed per C-pattern: the critic's own best action's in-slot share (a crowd ranker's choice is not asked), the share of scenes where one of
-the critic's best 4 / best K lands in the slot, the mean over those K, and the same for K
-random aimed starts (actions whose ballistic landing is at the target).
+Printed per C-pattern: the critic's own best action's in-slot share (a crowd ranker's
+choice is not asked), the share of scenes where one of the critic's best 4 / best K lands
+in the slot, the mean over those K, and the same for K random aimed starts (actions whose
+ballistic landing is at the target).
 
 Usage::
 
