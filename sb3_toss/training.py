@@ -56,7 +56,7 @@ PAPER_LEARNER: dict[str, Any] = {
 
 DEFAULT_RELABEL_RATIO = 0.8
 #: The crowd stage's length as a share of the main stage's episodes (``crowd_episodes=None``)
-CROWD_SHARE = 0.4
+CROWD_SHARE = 0.2
 #: Share of the slots beyond the target's four sides that hold a box in the crowd stage, as
 #: in the task determinator's scenes
 CROWD_FILL = 0.5

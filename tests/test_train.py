@@ -101,9 +101,9 @@ def test_config_rejects_bad_values(changes, message):
 
 
 def test_crowd_stage_default_follows_the_learner():
-    """The landing critic on the target-conditioned state gets a crowd stage of 0.4 of the
+    """The landing critic on the target-conditioned state gets a crowd stage of 0.2 of the
     main stage's episodes; the paper state, the other heads and a seeing critic none."""
-    assert TrainConfig().n_crowd_episodes == 400
+    assert TrainConfig().n_crowd_episodes == 200
     assert replace(TINY, episodes=1).n_crowd_episodes == 1  # at least one
     assert TrainConfig(paper_state=True).n_crowd_episodes == 0
     assert TrainConfig(head="critic").n_crowd_episodes == 0
@@ -130,7 +130,7 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     log = pd.read_csv(tmp_path / "rewards.csv")
     assert (log["stage"] == "prior").sum() == 10
     assert (log["stage"] == "main").sum() == 20
-    assert (log["stage"] == "crowd").sum() == 10  # 0.4 of the main stage's 2 episodes, >= 1
+    assert (log["stage"] == "crowd").sum() == 10  # 0.2 of the main stage's 2 episodes, >= 1
     assert np.isfinite(log["reward"]).all()
     assert {f"a{k}" for k in range(6)} <= set(log.columns)
     assert TrainConfig.load(tmp_path / "config.json") == TINY
@@ -541,3 +541,14 @@ def test_an_ensemble_of_landing_critics_from_the_config():
     assert "n_critics" not in policy_kwargs(TrainConfig(n_critics=1), obj)
     assert "n_critics" not in policy_kwargs(TrainConfig(head="critic"), obj)
     assert policy_kwargs(TrainConfig(head="critic", n_critics=2), obj)["n_critics"] == 2
+
+
+def test_train_threads_use_the_cores_the_simulators_leave_idle(monkeypatch):
+    from sb3_toss.commands import train as train_command
+
+    monkeypatch.setattr(train_command.os, "cpu_count", lambda: 8)
+    assert [train_command.train_threads(n) for n in (1, 2, 3, 8)] == [1, 2, 2, 2]
+    monkeypatch.setattr(train_command.os, "cpu_count", lambda: 1)
+    assert train_command.train_threads(4) == 1
+    monkeypatch.setattr(train_command.os, "cpu_count", lambda: None)
+    assert train_command.train_threads(2) == 1

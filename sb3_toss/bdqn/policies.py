@@ -305,7 +305,7 @@ class BranchingQNetwork(BasePolicy):
         observation's neighbourhood columns, and when a box stands in one of them the
         deterministic action is the one of the critic's ``k`` best that a small classifier
         of the whole observation and the action rates most likely to land in the slot.
-        Trained on tosses among boxes only (:meth:`~sb3_toss.bdqn.BranchingDQN.train_crowd`);
+        Trained on tosses among boxes only (``BranchingDQN(crowd_training=True)``);
         with no box around the target, or before the ranker has been trained, the critic
         acts alone
     """

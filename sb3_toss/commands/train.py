@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -10,6 +11,14 @@ from pathlib import Path
 from sb3_toss.errors import UsageError
 
 from .pt_table import add_arm_option, check_output
+
+
+def train_threads(n_envs: int) -> int:
+    """Torch threads for a training run: SB3 steps the simulators and the network in turn,
+    so with subprocess simulators the network's search can use the cores they leave idle
+    meanwhile (two threads train 1.4x faster than one with two simulators on two cores);
+    at most two, the most measured, and one with the simulator in the same process."""
+    return max(1, min(n_envs, os.cpu_count() or 1, 2))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -249,8 +258,7 @@ def run(args: argparse.Namespace) -> int:
 
     from sb3_toss.training import train
 
-    # The networks are small: one thread is fastest and leaves the cores to the simulators.
-    th.set_num_threads(1)
+    th.set_num_threads(train_threads(config.n_envs))
 
     stages = f"{config.n_prior_episodes} prior + {config.episodes} main"
     if config.crowd:

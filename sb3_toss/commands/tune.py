@@ -307,9 +307,10 @@ def run(args: argparse.Namespace) -> int:
     )
     before = n_finished(trial_counts(study))
     b = settings.base
+    crowd = f" + {b.n_crowd_episodes} crowd" if b.crowd else ""
     print(
         f"study '{study_name}' in {safe_url(url)}: {before} of {args.n_trials} trials finished; "
-        f"each trains {b.label} for {b.n_prior_episodes} prior + {b.episodes} main episodes "
+        f"each trains {b.label} for {b.n_prior_episodes} prior + {b.episodes} main{crowd} episodes "
         f"x {b.episode_length} tosses, scored on {settings.n_eval_cases} fixed cases; "
         f"{args.n_jobs} worker(s) -> {study_dir}",
         flush=True,
