@@ -367,17 +367,17 @@ class TrainConfig:
         if self.crowd_k < 1:
             raise UsageError(f"crowd_k={self.crowd_k} must be a positive integer")
         if self.crowd_episodes:
-            why = (
-                "head='landing'"
-                if self.head != "landing"
-                else "paper_state=False"
-                if self.paper_state
-                else "observe_neighbours=False (the crowd ranker sees them, the critic not)"
-                if self.observe_neighbours
-                else None
+            needs = (
+                ("head='landing'", self.head == "landing"),
+                ("paper_state=False", not self.paper_state),
+                (
+                    "observe_neighbours=False (the crowd ranker sees them, the critic not)",
+                    not self.observe_neighbours,
+                ),
             )
-            if why:
-                raise UsageError(f"crowd_episodes={self.crowd_episodes} needs {why}")
+            for what, met in needs:
+                if not met:
+                    raise UsageError(f"crowd_episodes={self.crowd_episodes} needs {what}")
         memory = _physical_memory()
         if memory and self.buffer_size * _BYTES_PER_TRANSITION > memory // 2:
             raise UsageError(

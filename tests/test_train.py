@@ -238,18 +238,23 @@ def test_relabelling_is_on_by_default_where_a_reward_critic_has_a_target():
     assert TrainConfig().relabel == 0.0  # the landing critic needs none
 
 
-def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
+def interrupt_at(toss: int):
+    """An SB3 callback that presses Ctrl-C at the stage's ``toss``-th toss."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Interrupt(BaseCallback):
         def _on_step(self) -> bool:
-            if self.num_timesteps == 7:
+            if self.num_timesteps == toss:
                 raise KeyboardInterrupt
             return True
 
+    return Interrupt()
+
+
+def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
     config = replace(TINY, prior_episodes=0, crowd_episodes=0)
     with pytest.raises(KeyboardInterrupt):
-        train(config, tmp_path, progress_bar=False, callback_factory=lambda s: [Interrupt()])
+        train(config, tmp_path, progress_bar=False, callback_factory=lambda s: [interrupt_at(7)])
     ckpt = tmp_path / "checkpoint"
     state = json.loads((ckpt / "state.json").read_text())
     assert state["stage"] == "main" and state["timesteps"] == 7
@@ -271,18 +276,10 @@ def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path):
 
 
 def test_interrupted_crowd_stage_resumes_from_its_checkpoint(tmp_path):
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Interrupt(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.num_timesteps == 4:
-                raise KeyboardInterrupt
-            return True
-
     config = replace(TINY, prior_episodes=0)
 
     def interrupt_crowd(stage: str) -> list:
-        return [Interrupt()] if stage == "crowd" else []
+        return [interrupt_at(4)] if stage == "crowd" else []
 
     with pytest.raises(KeyboardInterrupt):
         train(config, tmp_path, progress_bar=False, callback_factory=interrupt_crowd)
