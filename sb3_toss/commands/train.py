@@ -16,7 +16,8 @@ from .pt_table import add_arm_option, check_output
 def train_threads(n_envs: int) -> int:
     """Torch threads for a training run: SB3 steps the simulators and the network in turn,
     so with subprocess simulators the network's search can use the cores they leave idle
-    meanwhile (two threads train 1.4x faster than one with two simulators on two cores);
+    meanwhile (with two simulators on two cores, the prior and main stages took 12 min 10 s
+    with two threads against 13 min 52 s with one);
     at most two, the most measured, and one with the simulator in the same process."""
     return max(1, min(n_envs, os.cpu_count() or 1, 2))
 
