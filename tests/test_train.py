@@ -341,13 +341,15 @@ def test_cli_train_bad_arguments(args, needle, run_cli):
 @pytest.mark.slow
 def test_short_training_beats_random(tmp_path):
     """A short run's greedy tosses beat random actions on the same scenes and grasps."""
-    from sb3_toss.envs.toss_env import TossEnv
+    from sb3_toss.envs.toss_env import TossEnv, observes_neighbours
 
     config = replace(TrainConfig(), episodes=150, prior_episodes=15, seed=3)
     model = train(config, tmp_path, progress_bar=False)
     # The scene and grasp draws do not depend on the actions, so the same seed gives both
     # envs the same sequence and the comparison is paired.
-    env, rng_env = TossEnv(object_name="O1"), TossEnv(object_name="O1")
+    seen = observes_neighbours(model)  # the crowd ranker's observation
+    env = TossEnv(object_name="O1", observe_neighbours=seen)
+    rng_env = TossEnv(object_name="O1", observe_neighbours=seen)
     obs, _ = env.reset(seed=123)
     rng_env.reset(seed=123)
     rng_env.action_space.seed(123)
@@ -390,7 +392,7 @@ def test_train_flags_set_the_learner(argv, expected, tmp_path):
 
 @pytest.mark.slow
 def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path, run_cli):
-    """SIGKILL four times, --resume each time: the log holds every toss of both stages
+    """SIGKILL four times, --resume each time: the log holds every toss of the three stages
     exactly once, in order, and matches the model's toss count. Two kills come at random
     moments, two just after the log was written past the last checkpoint (every 400
     tosses; the log is written every 300), where only cutting it back keeps it right."""
@@ -430,9 +432,9 @@ def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path, run_cli):
     out = run_cli(*argv, "--no-progress")
     assert out.returncode == 0, out.stderr
     log = pd.read_csv(run / "rewards.csv")
-    for stage, total in (("prior", 100), ("main", 1500)):
+    for stage, total in (("prior", 100), ("main", 1500), ("crowd", 300)):
         assert log.loc[log["stage"] == stage, "timestep"].tolist() == list(range(1, total + 1))
-    assert BranchingDQN.load(run / "model.zip").num_timesteps == 1500
+    assert BranchingDQN.load(run / "model.zip").num_timesteps == 300  # the crowd stage's
 
 
 @pytest.mark.slow
