@@ -30,9 +30,8 @@ class GreedyPolicy(nn.Module):
         q_net = self.q_net
         if q_net.head == "critic":
             features = q_net.extract_features(obs, q_net.features_extractor)
-            best = q_net._search(features, *q_net.act_search)
-            if q_net.crowd is not None:  # among boxes, the crowd ranker's choice
-                best = q_net._crowd_pick(obs, best)
+            # With the observation, a crowd ranker's choice among boxes.
+            best = q_net._search(features, *q_net.act_search, obs=obs)
             return best + q_net.action_start, q_net._coordinate_values(features, best)
         q = q_net.q_values_flat(obs)
         return q_net.greedy_indices(q) + q_net.action_start, q

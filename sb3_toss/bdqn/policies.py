@@ -538,10 +538,10 @@ class BranchingQNetwork(BasePolicy):
     def crowd_proposals(self, obs: PyTorchObs) -> th.Tensor:
         """The landing critic's ``k`` best aimed starts, best first: (batch, k, n_branches)."""
         features = self.extract_features(obs, self.features_extractor)
-        start = self.starts_module(features, self.act_search[0])
-        if self.anchors:
-            start = th.cat([start, self.anchor_actions.expand(start.shape[0], -1, -1)], dim=1)
-        q = self._critic(features, start)
+        return self._best_k(*self._aimed(features, self.act_search[0]))
+
+    def _best_k(self, start: th.Tensor, q: th.Tensor) -> th.Tensor:
+        """The crowd ranker's ``k`` proposals among ``start`` by their values ``q``."""
         top = q.topk(min(self.crowd["k"], q.shape[1]), dim=1).indices
         return start.gather(1, top.unsqueeze(-1).expand(-1, -1, self.n_branches))
 
@@ -552,10 +552,9 @@ class BranchingQNetwork(BasePolicy):
         pick = th.randint(proposals.shape[1], (proposals.shape[0],), device=proposals.device)
         return proposals[th.arange(proposals.shape[0], device=proposals.device), pick]
 
-    def _crowd_pick(self, obs: PyTorchObs, best: th.Tensor) -> th.Tensor:
+    def _crowd_pick(self, obs: PyTorchObs, best: th.Tensor, proposals: th.Tensor) -> th.Tensor:
         """``best`` where no box is around the target, else the ranker's choice among the
-        critic's ``k`` best."""
-        proposals = self.crowd_proposals(obs)
+        critic's ``k`` best (``proposals``)."""
         index = self.crowd_logits(obs, proposals).max(dim=1).indices
         index = index.view(-1, 1, 1).expand(-1, 1, self.n_branches)
         chosen = proposals.gather(1, index).squeeze(1)
@@ -629,10 +628,7 @@ class BranchingQNetwork(BasePolicy):
         :return: 0-based bins, shape ``(batch, n_branches)``
         """
         features = self.extract_features(obs, self.features_extractor)
-        best = self._search(features, candidates, sweeps, acting)
-        if self.crowd is not None and acting:
-            best = self._crowd_pick(obs, best)
-        return best
+        return self._search(features, candidates, sweeps, acting, obs if acting else None)
 
     def _critic(self, features: th.Tensor, indices: th.Tensor, each: bool = False) -> th.Tensor:
         """Q of ``indices`` (batch, k, n_branches) for each row of ``features``: (batch, k),
@@ -732,19 +728,30 @@ class BranchingQNetwork(BasePolicy):
         the landing prior) and across it, each with its overflow bins."""
         return out[..., 2 : 2 + self.n_along], out[..., 2 + self.n_along : -1]
 
+    def _aimed(self, features: th.Tensor, candidates: int | None) -> tuple[th.Tensor, th.Tensor]:
+        """The observation's aimed starts (and the anchors) and the critic's values of them:
+        (batch, n, n_branches) and (batch, n)."""
+        start = self.starts_module(features, candidates or self.candidates)
+        if self.anchors:
+            start = th.cat([start, self.anchor_actions.expand(start.shape[0], -1, -1)], dim=1)
+        return start, self._critic(features, start)
+
     def _search(
         self,
         features: th.Tensor,
         candidates: int | None = None,
         sweeps: int | None = None,
         acting: bool = True,
+        obs: PyTorchObs | None = None,
     ) -> th.Tensor:
+        """The critic's greedy action from its features; given the observation ``obs``, a
+        crowd ranker then chooses among the same search's ``k`` best where boxes are around."""
         batch = features.shape[0]
+        proposals = None
         if self.starts_module is not None and (acting or self.starts_in_training):
-            start = self.starts_module(features, candidates or self.candidates)
-            if self.anchors:
-                start = th.cat([start, self.anchor_actions.expand(batch, -1, -1)], dim=1)
-            q = self._critic(features, start)
+            start, q = self._aimed(features, candidates)
+            if obs is not None and self.crowd is not None:
+                proposals = self._best_k(start, q)
             index = q.max(dim=1).indices.view(-1, 1, 1).expand(-1, 1, self.n_branches)
             best = start.gather(1, index).squeeze(1)
         else:
@@ -763,6 +770,8 @@ class BranchingQNetwork(BasePolicy):
                 trial = th.where(factor == d, bins, best.unsqueeze(1))
                 chosen = self._critic(features, trial).max(dim=1).indices
                 best = th.where(factor == d, chosen.unsqueeze(1), best)
+        if proposals is not None:
+            best = self._crowd_pick(obs, best, proposals)
         return best
 
     def _coordinate_values(self, features: th.Tensor, best: th.Tensor) -> th.Tensor:
