@@ -29,6 +29,7 @@ from sb3_toss.envs.arrangement import evaluation_set
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import (
+    ACTION_NVEC,
     action_to_angles,
     make_observation,
     neighbourhood_code,
@@ -85,8 +86,8 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
 def inputs(data: dict[str, np.ndarray], cells: bool) -> th.Tensor:
     """The ranker's inputs: grasp and target, the cells (or not), the bins scaled to
     [-1, 1] and the action's ballistic features, as the crowd stage's ranker takes them."""
-    nvec = np.array([28, 22, 16, 21, 15, 18]) - 1
-    parts = [data["grasp_target"], 2.0 * data["bins"] / nvec - 1.0, data["feat"]]
+    top = np.asarray(ACTION_NVEC) - 1
+    parts = [data["grasp_target"], 2.0 * data["bins"] / top - 1.0, data["feat"]]
     if cells:
         parts.insert(1, data["cells"])
     return th.as_tensor(np.concatenate(parts, axis=1), dtype=th.float32)
