@@ -396,6 +396,8 @@ def build_report(
         "body{font-family:sans-serif;max-width:1000px;margin:2em auto}"
         "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
         "padding:2px 8px;text-align:right}img{max-width:100%}"
+        # The commands are long lines: wrapped, the page stays as wide as the window.
+        "pre{white-space:pre-wrap;overflow-wrap:anywhere}"
     )
     html_path.write_text(
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>sb3-toss report</title>"

@@ -4,6 +4,7 @@ came from, figures embedded; ``sb3-toss reproduce`` end to end on a tiny budget 
 from __future__ import annotations
 
 import base64
+import io
 import re
 from html.parser import HTMLParser
 from pathlib import Path
@@ -215,3 +216,81 @@ def test_reproduce_end_to_end_and_resumes(tmp_path, run_cli, monkeypatch):
     assert result.returncode == 0, result.stderr
     assert model.stat().st_mtime_ns == stamp
     assert (tmp_path / "r" / "seed0" / "evaluate.csv").exists()
+
+
+# The browser: the report as a reader sees it (skipped where no Chromium is installed; CI
+# installs Debian's).
+def _chromium_or_skip():
+    pytest.importorskip("playwright.sync_api", reason="the browser extra is not installed")
+    from sb3_toss.browser import find_chromium
+    from sb3_toss.errors import UsageError
+
+    try:
+        find_chromium()
+    except UsageError as exc:
+        pytest.skip(str(exc))
+
+
+def test_the_report_opens_in_chromium_with_every_image(report):
+    _chromium_or_skip()
+    from PIL import Image
+
+    from sb3_toss.browser import check_page
+
+    root, _, _ = report
+    shot = root / "screenshot.png"
+    check = check_page(root / "report.html", shot)
+    assert check.problems == []
+    assert check.images == 3  # Fig. 5a, Fig. 5b, the accuracy heat map
+    with Image.open(shot) as image:
+        assert image.size == check.size and check.size[0] == 1280
+        assert check.size[1] > 2000  # the whole page, not one viewport
+
+
+def test_the_browser_check_sees_a_broken_page(tmp_path, capsys):
+    _chromium_or_skip()
+    from PIL import Image
+
+    from sb3_toss.browser import main
+
+    white = io.BytesIO()
+    Image.new("RGB", (20, 20), "white").save(white, format="PNG")
+    good = base64.b64encode(white.getvalue())
+    page = tmp_path / "broken.html"
+    page.write_text(
+        "<html><body style='background:#fff'><h1>x</h1>"
+        "<img src='data:image/png;base64,AAAA'>"  # not a PNG: not decoded
+        "<img src='missing.png'>"  # a file that is not there: not decoded, request failed
+        f"<pre>{'x' * 400}</pre>"  # wider than the window
+        f"<img src='data:image/png;base64,{good.decode()}' width='200' height='200'>"  # white
+        "</body></html>"
+    )
+    assert main([str(page)]) == 1
+    out = capsys.readouterr().out
+    assert out.count("image not decoded") == 2
+    assert "image not painted" in out and "request failed: file://" in out
+    assert "console error: Failed to load resource" in out
+    assert "page wider than the window: " in out
+    assert "3 image(s), 6 problem(s)" in out
+
+
+def test_the_browser_check_bad_input(tmp_path, capsys, monkeypatch):
+    from sb3_toss.browser import main
+
+    page = tmp_path / "page.html"
+    page.write_text("<html></html>")
+    cases = [
+        ([str(tmp_path / "nope.html")], f"no such page: '{tmp_path / 'nope.html'}'"),
+        ([str(page), "--width", "10"], "--width must be at least 320, got 10"),
+        ([str(page), "--screenshot", str(tmp_path / "no" / "s.png")], "--screenshot: no such"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {message}") and err.count("\n") == 1
+    monkeypatch.setenv("SB3_TOSS_CHROMIUM", "no-such-browser")
+    pytest.importorskip("playwright.sync_api", reason="the browser extra is not installed")
+    assert main([str(page)]) == 2
+    assert capsys.readouterr().err == (
+        "error: SB3_TOSS_CHROMIUM='no-such-browser' is not an executable\n"
+    )
