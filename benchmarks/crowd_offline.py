@@ -14,7 +14,10 @@ the mean over the 12 and the Spearman correlation with the paper's Table I.
 Usage::
 
     python benchmarks/crowd_offline.py report/seed0/runs/O1/model.zip --object O1 \\
-        --train-scenes 60 --test-scenes 20 --k 32 --seeds 3
+        --train-scenes 60 --test-scenes 20 --k 32 --seeds 3 [--variants cells value ...]
+
+``--variants`` adds rankers to compare (:data:`VARIANTS`): with the critic's value as an
+input, with it added to the ranker's logit, more gradient steps, half the data.
 """
 
 from pathlib import Path
@@ -47,7 +50,7 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
     start = np.asarray(q_net.action_start)
     world = World(obj, arm="hand")
     rows: dict[str, list] = {"grasp_target": [], "cells": [], "bins": [], "in_slot": []}
-    rows.update(feat=[], pattern=[], scene=[], rank=[])
+    rows.update(feat=[], value=[], pattern=[], scene=[], rank=[])
     for index, env in enumerate(evaluation_set(obj, scenes, seed)):
         grasp = env.grasp_for(obj, 0)
         occupancy = env.occupancy if seeing else None
@@ -57,7 +60,8 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
             features = q_net.extract_features(obs_t, q_net.features_extractor)
             pool = q_net.starts_module(features, q_net.act_search[0])[0]
             values = q_net.critic_values(obs_t.expand(len(pool), -1), pool)
-            best = pool[th.argsort(values, descending=True)[:k]]
+            order = th.argsort(values, descending=True)[:k]
+            best, best_values = pool[order], values[order].numpy()
             feat = q_net.features_module(best).float().numpy()
         cells = neighbourhood_code(env.occupancy, env.slot)
         grasp_target = np.concatenate([obs[:4], obs[-2:]])
@@ -72,6 +76,7 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
                     bins,
                     out.in_slot,
                     feat[rank],
+                    best_values[rank],
                     env.cpattern.name,
                     index,
                     rank,
@@ -83,23 +88,57 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
     return {key: np.array(value) for key, value in rows.items()}
 
 
-def inputs(data: dict[str, np.ndarray], cells: bool) -> th.Tensor:
+#: The rankers compared, by name: whether they see the cells, the critic's own value of the
+#: action (its logit) as one more input, gradient steps per toss, the share of the training
+#: scenes they learn from, whether their logit is added to the critic's at the pick, and
+#: among how many of the critic's best they pick
+VARIANTS: dict[str, dict] = {
+    "cells": {},
+    "no-cells": {"cells": False},
+    "value": {"value": True},
+    "fused": {"fused": True},
+    "steps4": {"steps": 4},
+    "half-data": {"share": 0.5},
+    "pick16": {"pick": 16},
+    "value-pick16": {"value": True, "pick": 16},
+}
+LABELS = {
+    "cells": "ranker with the cells",
+    "no-cells": "ranker without them",
+    "value": "+ critic's value",
+    "fused": "+ critic's logit",
+    "steps4": "4 steps per toss",
+    "half-data": "half the data",
+    "pick16": "among the best 16",
+    "value-pick16": "+ value, best 16",
+}
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(p, 1e-6, 1 - 1e-6)
+    return np.log(p / (1 - p))
+
+
+def inputs(data: dict[str, np.ndarray], cells: bool = True, value: bool = False) -> th.Tensor:
     """The ranker's inputs: grasp and target, the cells (or not), the bins scaled to
-    [-1, 1] and the action's ballistic features, as the crowd stage's ranker takes them."""
+    [-1, 1] and the action's ballistic features, as the crowd stage's ranker takes them (and
+    with ``value`` the logit of the critic's value)."""
     top = np.asarray(ACTION_NVEC) - 1
     parts = [data["grasp_target"], 2.0 * data["bins"] / top - 1.0, data["feat"]]
     if cells:
         parts.insert(1, data["cells"])
+    if value:
+        parts.append(_logit(data["value"])[:, None])
     return th.as_tensor(np.concatenate(parts, axis=1), dtype=th.float32)
 
 
-def fit(x: th.Tensor, y: th.Tensor, seed: int) -> th.nn.Module:
-    """An MLP [128, 128] fitted by cross-entropy with Adam (1e-3, minibatches of 64), one
-    gradient step per toss, as the crowd stage does."""
+def fit(x: th.Tensor, y: th.Tensor, seed: int, steps: int = 1) -> th.nn.Module:
+    """An MLP [128, 128] fitted by cross-entropy with Adam (1e-3, minibatches of 64),
+    ``steps`` gradient steps per toss (the crowd stage takes one)."""
     th.manual_seed(seed)
     net = th.nn.Sequential(*create_mlp(x.shape[1], 1, [128, 128]))
     optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
-    for _ in range(len(x)):
+    for _ in range(steps * len(x)):
         batch = th.randint(len(x), (64,))
         loss = th.nn.functional.binary_cross_entropy_with_logits(net(x[batch])[:, 0], y[batch])
         optimizer.zero_grad()
@@ -118,6 +157,15 @@ def rates(data: dict[str, np.ndarray], score: np.ndarray) -> dict[str, float]:
     return {p: float(np.mean(v)) for p, v in chosen.items()}
 
 
+def subset(data: dict[str, np.ndarray], share: float) -> dict[str, np.ndarray]:
+    """The tosses of the first ``share`` of each C-pattern's scenes."""
+    keep = np.zeros(len(data["scene"]), dtype=bool)
+    for pattern in np.unique(data["pattern"]):
+        scenes = np.unique(data["scene"][data["pattern"] == pattern])
+        keep |= np.isin(data["scene"], scenes[: max(1, round(share * len(scenes)))])
+    return {key: value[keep] for key, value in data.items()}
+
+
 def main() -> None:
     parser = scene_parser(__doc__, "a Toss-v0 landing-critic model (.zip)", [])
     parser.add_argument("--train-scenes", type=int, default=60, help="per C-pattern")
@@ -125,6 +173,9 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=32, help="the critic's best actions per scene")
     parser.add_argument("--seeds", type=int, default=3, help="ranker seeds")
     parser.add_argument("--cache", help="folder for the tossed data (reused when present)")
+    parser.add_argument(
+        "--variants", nargs="+", default=["cells", "no-cells"], choices=list(VARIANTS)
+    )
     args = parser.parse_args()
     if min(args.train_scenes, args.test_scenes, args.k, args.seeds) < 1:
         parser.error("--train-scenes, --test-scenes, --k and --seeds must be at least 1")
@@ -158,14 +209,22 @@ def main() -> None:
         "greedy": [rates(test, -test["rank"].astype(float))],
         "oracle (best of K)": [rates(test, test["in_slot"].astype(float))],
     }
-    y = th.as_tensor(train["in_slot"], dtype=th.float32)
-    for label, cells in (("ranker with the cells", True), ("ranker without them", False)):
-        x, x_test = inputs(train, cells), inputs(test, cells)
+    for name in args.variants:
+        spec = {"cells": True, "value": False, "fused": False, "steps": 1, "share": 1.0}
+        spec["pick"] = args.k
+        spec.update(VARIANTS[name])
+        data = subset(train, spec["share"]) if spec["share"] < 1 else train
+        x = inputs(data, spec["cells"], spec["value"])
+        x_test = inputs(test, spec["cells"], spec["value"])
+        y = th.as_tensor(data["in_slot"], dtype=th.float32)
         for seed in range(args.seeds):
-            net = fit(x, y, seed)
+            net = fit(x, y, seed, spec["steps"])
             with th.no_grad():
                 score = net(x_test)[:, 0].numpy()
-            columns.setdefault(label, []).append(rates(test, score))
+            if spec["fused"]:
+                score = score + _logit(test["value"])
+            score = np.where(test["rank"] < spec["pick"], score, -np.inf)
+            columns.setdefault(LABELS[name], []).append(rates(test, score))
     paper = paper_table()
     measured = [p for p in ALL_CPATTERNS if paper[p] is not None]
     print(f"{'C-pattern':10s}" + "".join(f"{c:>24s}" for c in columns))
