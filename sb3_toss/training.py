@@ -92,6 +92,7 @@ _BOOLS = (
     "dueling",
     "aimed_search",
     "aimed_training",
+    "crowd_value",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
 # room to spare; a buffer that would take more than half the machine's memory is refused.
@@ -237,6 +238,9 @@ class TrainConfig:
         ``CROWD_SHARE`` of ``episodes`` for the landing critic on the target-conditioned state,
         else 0; 0 skips the stage
     :param crowd_k: the critic's best actions the crowd ranker chooses among
+    :param crowd_value: the crowd ranker also takes the critic's own value of each action (the
+        logit of its probability of success) as an input (default: 2.6 points more in slot
+        offline for O1 and for O2, ``benchmarks/crowd_offline.py --variants cells value``)
     :param gradient_steps: gradient steps per toss
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
@@ -278,6 +282,7 @@ class TrainConfig:
     n_critics: int | None = None
     crowd_episodes: int | None = None
     crowd_k: int = 32
+    crowd_value: bool = True
     gradient_steps: int = 1
     checkpoint_every: int = 3000
 
@@ -570,7 +575,7 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
         # is wrong rather than better tosses (benchmarks/landing_head.py).
         kwargs.update(landing={}, sweeps=0)
         if config.crowd:
-            kwargs["crowd"] = {"k": config.crowd_k}
+            kwargs["crowd"] = {"k": config.crowd_k, "value": config.crowd_value}
     return kwargs
 
 

@@ -88,11 +88,12 @@ def test_torchscript_acts_like_the_model(models, head, tmp_path, run_cli):
     assert np.ptp(q) > 1e-3 * scale(q)  # the comparison can tell values apart
 
 
-def test_torchscript_keeps_the_crowd_ranker(tmp_path, run_cli):
-    """A landing critic with a trained crowd ranker: the exported policy chooses as the model
-    does, among boxes and without them."""
+@pytest.mark.parametrize("value", [False, True])
+def test_torchscript_keeps_the_crowd_ranker(tmp_path, run_cli, value):
+    """A landing critic with a trained crowd ranker (with and without the critic's value as
+    its input): the exported policy chooses as the model does, among boxes and without them."""
     env = TossEnv(observe_neighbours=True)
-    kwargs = {**HEADS["landing"], "crowd": {"k": 8}}
+    kwargs = {**HEADS["landing"], "crowd": {"k": 8, "value": value}}
     model = BranchingDQN(
         "MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0,
         replay_buffer_class=LandingReplayBuffer,

@@ -543,12 +543,41 @@ def test_crowd_ranker_chooses_among_the_critics_best_only_where_a_box_is_around(
     env.close()
 
 
-def test_crowd_ranker_learns_a_label_that_couples_the_cells_and_the_action():
+def test_crowd_ranker_with_the_critics_value_ranks_by_it_when_told_to():
+    """A ranker that takes the critic's value, its weights hand-set to read that input alone,
+    picks the critic's best proposal; with the value's weight negated, its worst."""
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    model = crowd_model(env, value=True)
+    q_net = model.q_net
+    q_net.crowd_ready.fill_(True)
+    first, second, last = (m for m in q_net.crowd_net if isinstance(m, th.nn.Linear))
+    obs = np.random.default_rng(5).uniform(-1, 1, (4, 14)).astype(np.float32)
+    obs[:, 4:12] = 0.0
+    obs[:, 6] = 1.0  # a box beside the target
+    start = np.asarray(q_net.action_start)
+    with th.no_grad():
+        proposals = q_net.crowd_proposals(th.as_tensor(obs)).numpy()
+    for sign, pick in ((1.0, 0), (-1.0, -1)):
+        with th.no_grad():
+            for layer in (first, second, last):
+                layer.weight.zero_()
+                layer.bias.zero_()
+            first.weight[0, -1] = sign  # the value's logit is the last input
+            first.bias[0] = 20.0 if sign < 0 else 0.0  # keep the ReLU open
+            second.weight[0, 0] = 1.0
+            last.weight[0, 0] = 1.0
+        acted, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(acted - start, proposals[:, pick])
+    env.close()
+
+
+@pytest.mark.parametrize("value", [False, True])
+def test_crowd_ranker_learns_a_label_that_couples_the_cells_and_the_action(value):
     """In slot exactly when (a box stands left of the target) == (the first bin is in its
     upper half): the ranker fits it from the buffer (>= 90% right on new rows, chance 50%),
-    and the critic's weights do not move."""
+    and the critic's weights do not move (also when the ranker reads the critic's value)."""
     env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
-    model = crowd_model(env)
+    model = crowd_model(env, value=value)
     model.crowd_training = True
     model._setup_learn(1)
     rng = np.random.default_rng(0)
@@ -577,9 +606,10 @@ def test_crowd_ranker_learns_a_label_that_couples_the_cells_and_the_action():
     env.close()
 
 
-def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path):
+@pytest.mark.parametrize("value", [False, True])
+def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, value):
     env = gym.make("sb3_toss/Toss-v0", neighbours=True, fill=0.5, observe_neighbours=True)
-    model = crowd_model(env)
+    model = crowd_model(env, value=value)
     model.crowd_training = True
     model.learn(64)
     assert bool(model.q_net.crowd_ready)
@@ -588,7 +618,7 @@ def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path):
     acted, _ = model.predict(obs, deterministic=True)
     model.save(tmp_path / "crowd.zip")
     loaded = load_toss_model(tmp_path / "crowd.zip")
-    assert loaded.q_net.crowd == {"k": 8, "net_arch": [32, 32], "cells": [4, 12]}
+    assert loaded.q_net.crowd == {"k": 8, "net_arch": [32, 32], "cells": [4, 12], "value": value}
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
     np.testing.assert_array_equal(
         BranchingDQN.load(tmp_path / "crowd.zip").predict(obs, deterministic=True)[0], acted
@@ -603,6 +633,7 @@ def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path):
         ({"net_arch": [0]}, "crowd net_arch=\\[0\\]"),
         ({"cells": [4, 20]}, "crowd cells=\\[4, 20\\]"),
         ({"size": 3}, "expected a dict with keys among"),
+        ({"value": "yes"}, "crowd value='yes' must be true or false"),
     ],
 )
 def test_crowd_ranker_options_are_checked(crowd, message):

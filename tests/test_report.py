@@ -196,6 +196,28 @@ def test_the_html_embeds_every_figure(report):
     assert not re.search(r"src='(?!data:)", html_text)  # nothing to fetch
 
 
+def test_a_training_stage_is_finished_only_when_its_run_is(tmp_path):
+    """``model.zip`` is written at the main stage's end as well: a run stopped in its crowd
+    stage is resumed, not taken as done."""
+    import json
+
+    from sb3_toss.commands.reproduce import Stage
+
+    run = tmp_path / "runs" / "O1"
+    stage = Stage("train O1 seed 0", run / "model.zip", ("train", "--object", "O1"))
+    table = Stage("Fig. 5b seed 0", tmp_path / "evaluate.csv", ("evaluate",))
+    assert not stage.finished and not table.finished
+    (run / "checkpoint").mkdir(parents=True)
+    (run / "model.zip").write_bytes(b"the main stage's model")
+    state = {"stage": "crowd", "timesteps": 0, "model": None, "replay_buffer": None}
+    (run / "checkpoint" / "state.json").write_text(json.dumps({**state, "finished": False}))
+    assert not stage.finished
+    (run / "checkpoint" / "state.json").write_text(json.dumps({**state, "finished": True}))
+    assert stage.finished
+    (tmp_path / "evaluate.csv").write_text("policy\n")
+    assert table.finished
+
+
 @pytest.mark.slow
 def test_reproduce_end_to_end_and_resumes(tmp_path, run_cli, monkeypatch):
     from sb3_toss.commands import reproduce

@@ -87,6 +87,7 @@ def test_config_round_trip(tmp_path):
         ({"crowd_episodes": 0.5}, "crowd_episodes=0.5 must be an integer or null"),
         ({"crowd_k": 0}, "crowd_k=0 must be a positive integer"),
         ({"crowd_k": "all"}, "crowd_k='all' must be an integer"),
+        ({"crowd_value": "yes"}, "crowd_value='yes' must be true or false"),
         ({"head": "critic", "crowd_episodes": 5}, "crowd_episodes=5 needs head='landing'"),
         ({"paper_state": True, "crowd_episodes": 5}, "crowd_episodes=5 needs paper_state=False"),
         (
@@ -140,6 +141,7 @@ def test_train_writes_run_folder_and_main_starts_from_prior(tmp_path):
     assert loaded.q_net.action_features == "toss-ballistic"
     # The crowd ranker, trained: the observation codes the eight cells around the target.
     assert loaded.q_net.crowd["k"] == 32 and bool(loaded.q_net.crowd_ready)
+    assert loaded.q_net.crowd["value"]  # the ranker reads the critic's value too
     assert not loaded.crowd_training
     obs = np.zeros((3, 14), dtype=np.float32)
     obs[1, 4:12] = 1.0  # boxes all around: the ranker chooses
@@ -152,10 +154,14 @@ def test_crowd_stage_trains_the_ranker_and_leaves_the_critic_as_the_main_stage_m
     tmp_path,
 ):
     """The critic does not read the cells the crowd stage adds to the observation: its
-    weights after a run with the crowd stage are those of the same run without it."""
+    weights after a run with the crowd stage are those of the same run without it, and of a
+    run whose ranker does not read the critic's value."""
     config = replace(TINY, prior_episodes=0)
     with_crowd = train(config, tmp_path / "crowd", progress_bar=False)
     without = train(replace(config, crowd_episodes=0), tmp_path / "plain", progress_bar=False)
+    no_value = train(replace(config, crowd_value=False), tmp_path / "novalue", progress_bar=False)
+    assert with_crowd.q_net.crowd["value"] and not no_value.q_net.crowd["value"]
+    no_value_state = no_value.q_net.state_dict()
     assert with_crowd.observation_space.shape == (14,)
     assert without.observation_space.shape == (6,) and without.q_net.crowd is None
     crowd_state = with_crowd.q_net.state_dict()
@@ -163,9 +169,12 @@ def test_crowd_stage_trains_the_ranker_and_leaves_the_critic_as_the_main_stage_m
     assert {k for k in crowd_state if not k.startswith("crowd")} == set(plain_state)
     for name, value in plain_state.items():
         assert th.equal(crowd_state[name], value), name
+        assert th.equal(no_value_state[name], value), name
     log = pd.read_csv(tmp_path / "crowd" / "rewards.csv")
     plain_log = pd.read_csv(tmp_path / "plain" / "rewards.csv")
     pd.testing.assert_frame_equal(log[log["stage"] == "main"], plain_log)
+    no_value_log = pd.read_csv(tmp_path / "novalue" / "rewards.csv")
+    pd.testing.assert_frame_equal(no_value_log[no_value_log["stage"] == "main"], plain_log)
     # The crowd stage's tosses were among boxes: C-patterns with movable neighbours.
     assert log.loc[log["stage"] == "crowd", "cpattern"].str.contains("M[1-4]").any()
 

@@ -64,9 +64,15 @@ LOG_VAR_RANGE = (-12.0, 4.0)
 
 
 #: A crowd ranker's defaults: the landing critic's best ``k`` actions it ranks, its hidden
-#: layers, and where the observation codes the target's neighbourhood (columns
-#: ``cells[0]:cells[1]``: Toss-v0's ``observe_neighbours`` layout, 1 where a box stands)
-CROWD_DEFAULTS: dict[str, Any] = {"k": 32, "net_arch": [128, 128], "cells": [4, 12]}
+#: layers, where the observation codes the target's neighbourhood (columns
+#: ``cells[0]:cells[1]``: Toss-v0's ``observe_neighbours`` layout, 1 where a box stands),
+#: and whether it also takes the critic's own value of the action (its logit) as an input
+CROWD_DEFAULTS: dict[str, Any] = {
+    "k": 32,
+    "net_arch": [128, 128],
+    "cells": [4, 12],
+    "value": False,
+}
 
 
 def _check_crowd(
@@ -101,7 +107,14 @@ def _check_crowd(
             f"crowd cells={cells!r}: need [start, stop] columns inside the {shape} observation, "
             "the target's after them (Toss-v0 with observe_neighbours=True: [4, 12])"
         )
-    return {"k": int(k), "net_arch": [int(v) for v in arch], "cells": [int(c) for c in cells]}
+    if not isinstance(spec["value"], bool):
+        raise UsageError(f"crowd value={spec['value']!r} must be true or false")
+    return {
+        "k": int(k),
+        "net_arch": [int(v) for v in arch],
+        "cells": [int(c) for c in cells],
+        "value": spec["value"],
+    }
 
 
 def _normal_cdf(x: th.Tensor) -> th.Tensor:
@@ -455,7 +468,12 @@ class BranchingQNetwork(BasePolicy):
         # observation shows, for an action (its bins and features).
         self.crowd_net = (
             nn.Sequential(
-                *create_mlp(self.features_dim + action_in, 1, crowd["net_arch"], activation_fn)
+                *create_mlp(
+                    self.features_dim + action_in + int(crowd["value"]),
+                    1,
+                    crowd["net_arch"],
+                    activation_fn,
+                )
             )
             if crowd is not None
             else None
@@ -527,7 +545,14 @@ class BranchingQNetwork(BasePolicy):
         full = super().extract_features(obs, self.features_extractor)
         code, _ = self._action_code(indices, full.dtype)
         rows = full.unsqueeze(1).expand(-1, indices.shape[1], -1)
-        return self.crowd_net(th.cat([rows, code], dim=2)).squeeze(-1)
+        parts = [rows, code]
+        if self.crowd["value"]:
+            # The critic's opinion as a given, not a path for gradients: the ranker's loss
+            # must not move the critic.
+            value = self._critic(self.extract_features(obs, self.features_extractor), indices)
+            value = value.detach().clamp(1e-6, 1.0 - 1e-6)
+            parts.append((th.log(value) - th.log1p(-value)).unsqueeze(-1))
+        return self.crowd_net(th.cat(parts, dim=2)).squeeze(-1)
 
     def crowded(self, obs: PyTorchObs) -> th.Tensor:
         """Whether a box stands in one of the target's neighbouring cells, shape (batch,)."""

@@ -62,6 +62,20 @@ class Stage:
     seed: int | None = None
 
     @property
+    def finished(self) -> bool:
+        """Whether an earlier call finished it: its file exists and, for a training run, the
+        run's checkpoint says it is over (``model.zip`` is written at the main stage's end
+        too, before the crowd stage)."""
+        if not self.done.exists():
+            return False
+        state = self.done.parent / "checkpoint" / "state.json"
+        if self.argv[:1] != ("train",) or not state.exists():
+            return True
+        from sb3_toss.training import Progress
+
+        return Progress.load(state).finished
+
+    @property
     def command(self) -> str:
         if self.seed is not None:
             return f"# toss accuracy per slot, seed {self.seed}: sb3_toss.report.slot_accuracy"
@@ -131,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(stages, desc="reproduce", unit="stage", disable=args.no_progress)
     for stage in bar:
         bar.set_postfix_str(stage.label)
-        if stage.done.exists():
+        if stage.finished:
             continue  # finished in an earlier call
         if stage.seed is not None:
             root = out / f"seed{stage.seed}"
