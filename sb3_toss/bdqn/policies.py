@@ -314,10 +314,11 @@ class BranchingQNetwork(BasePolicy):
         over :data:`HISTOGRAM_SPAN`, trained by cross-entropy (HL-Gauss), which can take any
         shape: bounces that end short or long of the slot
     :param crowd: a crowd ranker for a landing critic (``{"k": ..., "net_arch": ...,
-        "cells": ...}``, defaults :data:`CROWD_DEFAULTS`): the critic no longer sees the
-        observation's neighbourhood columns, and when a box stands in one of them the
-        deterministic action is the one of the critic's ``k`` best that a small classifier
-        of the whole observation and the action rates most likely to land in the slot.
+        "cells": ..., "value": ...}``, defaults :data:`CROWD_DEFAULTS`): the critic no
+        longer sees the observation's neighbourhood columns, and when a box stands in one of
+        them the deterministic action is the one of the critic's ``k`` best that a small
+        classifier of the whole observation and the action (with ``value``, also the
+        critic's own value of it) rates most likely to land in the slot.
         Trained on tosses among boxes only (``BranchingDQN(crowd_training=True)``);
         with no box around the target, or before the ranker has been trained, the critic
         acts alone
