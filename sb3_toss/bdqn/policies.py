@@ -529,10 +529,12 @@ class BranchingQNetwork(BasePolicy):
         """The features every head reads; with a crowd ranker, without the neighbourhood's
         columns (the critic learns in an empty container, where they tell it nothing)."""
         features = super().extract_features(obs, features_extractor)
-        if self.crowd is None:
-            return features
+        return features if self.crowd is None else self._without_cells(features)
+
+    def _without_cells(self, full: th.Tensor) -> th.Tensor:
+        """The whole observation's features without the neighbourhood's columns."""
         start, stop = self.crowd["cells"]
-        return th.cat([features[:, :start], features[:, stop:]], dim=1)
+        return th.cat([full[:, :start], full[:, stop:]], dim=1)
 
     def crowd_logits(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
         """
@@ -550,8 +552,8 @@ class BranchingQNetwork(BasePolicy):
         if self.crowd["value"]:
             # The critic's opinion as a given, not a path for gradients: the ranker's loss
             # must not move the critic.
-            value = self._critic(self.extract_features(obs, self.features_extractor), indices)
-            value = value.detach().clamp(1e-6, 1.0 - 1e-6)
+            value = self._critic(self._without_cells(full), indices).detach()
+            value = value.clamp(1e-6, 1.0 - 1e-6)
             parts.append((th.log(value) - th.log1p(-value)).unsqueeze(-1))
         return self.crowd_net(th.cat(parts, dim=2)).squeeze(-1)
 
