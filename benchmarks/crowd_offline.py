@@ -88,29 +88,19 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
     return {key: np.array(value) for key, value in rows.items()}
 
 
-#: The rankers compared, by name: whether they see the cells, the critic's own value of the
-#: action (its logit) as one more input, gradient steps per toss, the share of the training
-#: scenes they learn from, whether their logit is added to the critic's at the pick, and
-#: among how many of the critic's best they pick
-VARIANTS: dict[str, dict] = {
-    "cells": {},
-    "no-cells": {"cells": False},
-    "value": {"value": True},
-    "fused": {"fused": True},
-    "steps4": {"steps": 4},
-    "half-data": {"share": 0.5},
-    "pick16": {"pick": 16},
-    "value-pick16": {"value": True, "pick": 16},
-}
-LABELS = {
-    "cells": "ranker with the cells",
-    "no-cells": "ranker without them",
-    "value": "+ critic's value",
-    "fused": "+ critic's logit",
-    "steps4": "4 steps per toss",
-    "half-data": "half the data",
-    "pick16": "among the best 16",
-    "value-pick16": "+ value, best 16",
+#: The rankers compared, by name: their column's label, then whether they see the cells,
+#: the critic's own value of the action (its logit) as one more input, gradient steps per
+#: toss, the share of the training scenes they learn from, whether their logit is added to
+#: the critic's at the pick, and among how many of the critic's best they pick
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "cells": ("ranker with the cells", {}),
+    "no-cells": ("ranker without them", {"cells": False}),
+    "value": ("+ critic's value", {"value": True}),
+    "fused": ("+ critic's logit", {"fused": True}),
+    "steps4": ("4 steps per toss", {"steps": 4}),
+    "half-data": ("half the data", {"share": 0.5}),
+    "pick16": ("among the best 16", {"pick": 16}),
+    "value-pick16": ("+ value, best 16", {"value": True, "pick": 16}),
 }
 
 
@@ -212,7 +202,8 @@ def main() -> None:
     for name in args.variants:
         spec = {"cells": True, "value": False, "fused": False, "steps": 1, "share": 1.0}
         spec["pick"] = args.k
-        spec.update(VARIANTS[name])
+        label, changes = VARIANTS[name]
+        spec.update(changes)
         data = subset(train, spec["share"]) if spec["share"] < 1 else train
         x = inputs(data, spec["cells"], spec["value"])
         x_test = inputs(test, spec["cells"], spec["value"])
@@ -224,7 +215,7 @@ def main() -> None:
             if spec["fused"]:
                 score = score + _logit(test["value"])
             score = np.where(test["rank"] < spec["pick"], score, -np.inf)
-            columns.setdefault(LABELS[name], []).append(rates(test, score))
+            columns.setdefault(label, []).append(rates(test, score))
     paper = paper_table()
     measured = [p for p in ALL_CPATTERNS if paper[p] is not None]
     print(f"{'C-pattern':10s}" + "".join(f"{c:>24s}" for c in columns))

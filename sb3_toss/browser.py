@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_toss.commands.pt_table import check_output
 from sb3_toss.errors import UsageError
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
@@ -146,7 +147,10 @@ def check_page(
         elif painted_fraction(shot, image) < MIN_PAINTED:
             check.unpainted.append(_short(image["src"]))
     if screenshot is not None:
-        Path(screenshot).write_bytes(png)
+        try:
+            Path(screenshot).write_bytes(png)
+        except OSError as exc:
+            raise UsageError(f"screenshot {str(screenshot)!r} cannot be written: {exc}") from None
     return check
 
 
@@ -163,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UsageError(f"--width must be at least 320, got {args.width}")
         if args.screenshot and not Path(args.screenshot).parent.is_dir():
             raise UsageError(f"--screenshot: no such folder: {str(Path(args.screenshot).parent)!r}")
+        # A folder, or a place that cannot be written, is refused before the browser runs.
+        check_output(args.screenshot, "--screenshot")
         check = check_page(args.page, args.screenshot, args.width)
     except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -305,6 +305,7 @@ def test_the_browser_check_bad_input(tmp_path, capsys, monkeypatch):
         ([str(tmp_path / "nope.html")], f"no such page: '{tmp_path / 'nope.html'}'"),
         ([str(page), "--width", "10"], "--width must be at least 320, got 10"),
         ([str(page), "--screenshot", str(tmp_path / "no" / "s.png")], "--screenshot: no such"),
+        ([str(page), "--screenshot", str(tmp_path)], f"--screenshot {tmp_path}: is a folder"),
     ]
     for argv, message in cases:
         assert main(argv) == 2
