@@ -1,0 +1,87 @@
+"""
+Cut a finished ``sb3-toss train`` run back to its crowd stage's start, optionally with
+another crowd ranker (``--crowd-value``), so that ``sb3-toss train --resume`` redoes only
+the crowd stage.
+
+The crowd stage never changes the critic or its optimizer state, so both come from the
+finished model; the ranker's weights are those the run's own seeded main-stage build
+gives, as a fresh run of the new setting would carry into its crowd stage. The log keeps
+the prior and main stages' rows and the checkpoint points at the crowd stage's start.
+Cut back with the run's own setting, the resumed run gives the finished one back bit for
+bit (checked on O1: every weight and all 39,000 rows of the log).
+
+Usage::
+
+    python benchmarks/cut_back.py report/seed0/runs/O1 runs/O1-cut --crowd-value 1
+    sb3-toss train --resume runs/O1-cut
+"""
+
+import argparse
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_toss.bdqn import BranchingDQN
+from sb3_toss.errors import UsageError
+from sb3_toss.training import Progress, TrainConfig, _toss_env, build_model, env_kwargs
+
+
+def cut_back(src: Path, dst: Path, crowd_value: bool) -> int:
+    """Write the cut-back run into ``dst``; return the log's rows kept."""
+    state = src / "checkpoint" / "state.json"
+    if not state.exists() or not Progress.load(state).finished:
+        raise UsageError(f"{src}: not a finished run")
+    config = replace(TrainConfig.load(src / "config.json"), crowd_value=crowd_value)
+    if not config.crowd:
+        raise UsageError(f"{src}: the run has no crowd stage")
+    env = DummyVecEnv([lambda: _toss_env(**env_kwargs(config, "main"))])
+    fresh = build_model(config, env, stage="main")
+    old = BranchingDQN.load(src / "model.zip", device="cpu").get_parameters()
+    new = fresh.get_parameters()
+    policy = {k: v if "crowd" in k else old["policy"][k] for k, v in new["policy"].items()}
+    names = [n for n, _ in fresh.policy.q_net.named_parameters()]
+    ranker = {i for i, n in enumerate(names) if n.startswith("crowd")}
+    optimizer = old["policy.optimizer"]
+    optimizer = {
+        "state": {i: s for i, s in optimizer["state"].items() if i not in ranker},
+        "param_groups": optimizer["param_groups"],
+    }
+    fresh.set_parameters({"policy": policy, "policy.optimizer": optimizer}, exact_match=True)
+    env.close()
+    dst.mkdir(parents=True)
+    fresh.save(dst / "model.zip")
+    config.save(dst / "config.json")
+    shutil.copy(src / "prior.zip", dst / "prior.zip")
+    lines = (src / "rewards.csv").read_bytes().splitlines(keepends=True)
+    kept = [line for line in lines if not line.startswith(b"crowd,")]
+    (dst / "rewards.csv").write_bytes(b"".join(kept))
+    (dst / "checkpoint").mkdir()
+    progress = {"stage": "crowd", "timesteps": 0, "finished": False, "model": None,
+                "replay_buffer": None, "log_bytes": sum(map(len, kept))}  # fmt: skip
+    (dst / "checkpoint" / "state.json").write_text(json.dumps(progress))
+    return len(kept) - 1
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("run", help="a finished run folder")
+    parser.add_argument("out", help="a new folder for the cut-back run")
+    parser.add_argument("--crowd-value", type=int, choices=[0, 1], default=1)
+    args = parser.parse_args()
+    src, dst = Path(args.run), Path(args.out)
+    if dst.exists():
+        parser.error(f"{dst}: exists")
+    try:
+        rows = cut_back(src, dst, bool(args.crowd_value))
+    except UsageError as exc:
+        parser.error(str(exc))
+    print(
+        f"{dst}: {rows} tosses of the prior and main stages; resume with sb3-toss train --resume {dst}"
+    )
+
+
+if __name__ == "__main__":
+    main()
