@@ -101,6 +101,11 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "half-data": ("half the data", {"share": 0.5}),
     "pick16": ("among the best 16", {"pick": 16}),
     "value-pick16": ("+ value, best 16", {"value": True, "pick": 16}),
+    # With 60 training scenes per C-pattern (23,040 tosses): about the crowd stage's 6,000
+    # tosses at 200 episodes, 9,000 at 300 and 12,000 at 400.
+    "value-6k": ("+ value, 16 scenes", {"value": True, "share": 16 / 60}),
+    "value-9k": ("+ value, 23 scenes", {"value": True, "share": 23 / 60}),
+    "value-12k": ("+ value, 31 scenes", {"value": True, "share": 31 / 60}),
 }
 
 

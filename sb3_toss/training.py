@@ -93,6 +93,7 @@ _BOOLS = (
     "aimed_search",
     "aimed_training",
     "crowd_value",
+    "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
 # room to spare; a buffer that would take more than half the machine's memory is refused.
@@ -242,6 +243,9 @@ class TrainConfig:
         logit of its probability of success) as an input (default: 2.6 points more in slot
         offline for O1 and for O2, ``benchmarks/crowd_offline.py --variants cells value``)
     :param gradient_steps: gradient steps per toss
+    :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
+        simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
+        updates one step later, for about a quarter less time on two cores)
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
     """
 
@@ -284,6 +288,7 @@ class TrainConfig:
     crowd_k: int = 32
     crowd_value: bool = True
     gradient_steps: int = 1
+    train_while_stepping: bool = True
     checkpoint_every: int = 3000
 
     def __post_init__(self) -> None:
@@ -613,6 +618,7 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         gradient_steps=config.gradient_steps * config.n_envs,
         policy_kwargs=policy_kwargs(config, obj),
         crowd_training=stage == "crowd",
+        train_while_stepping=config.train_while_stepping,
         tensorboard_log=tensorboard_log,
         seed=config.seed,
         device="cpu",

@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnvWrapper
 from torch.nn import functional as F
 
 from sb3_toss.bdqn import BranchingDQN, BranchingDQNPolicy, BranchingQNetwork, MlpPolicy
@@ -754,3 +754,83 @@ def test_value_prefix_code_gives_each_head_one_input_per_earlier_factor():
     model = small_model(policy_kwargs={"head": "sequential", "prefix_code": "value"})
     widths = [head[0].in_features - model.q_net.latent_dim for head in model.q_net.heads]
     assert widths == list(range(len(SMALL_NVEC)))
+
+
+class WatchedTraining(BranchingDQN):
+    """Records, for every round of gradient steps, whether the simulators were busy."""
+
+    def _train(self, gradient_steps: int, batch_size: int) -> None:
+        self.busy.append(self.watched.waiting)
+        super()._train(gradient_steps, batch_size)
+
+
+class UpdatesPerStep(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.updates: list[int] = []
+
+    def _on_step(self) -> bool:
+        self.updates.append(self.model._n_updates)
+        return True
+
+
+def _learn_in_subprocesses(overlap: bool) -> tuple[WatchedTraining, UpdatesPerStep]:
+    vec_env = make_vec_env(
+        IdentityMultiDiscreteEnv,
+        n_envs=2,
+        seed=0,
+        env_kwargs=dict(ep_length=5),
+        vec_env_cls=SubprocVecEnv,
+        vec_env_kwargs=dict(start_method="fork"),
+    )
+    try:
+        model = WatchedTraining(
+            "MlpPolicy",
+            vec_env,
+            learning_starts=50,
+            buffer_size=2_000,
+            target_update_interval=100,
+            gradient_steps=2,
+            policy_kwargs=dict(net_arch=[32, 32]),
+            train_while_stepping=overlap,
+            seed=0,
+            device="cpu",
+        )
+        model.watched, model.busy = vec_env, []
+        record = UpdatesPerStep()
+        model.learn(300, callback=record)
+    finally:
+        vec_env.close()
+    return model, record
+
+
+def test_train_while_stepping_runs_every_update_while_the_simulators_step():
+    before, before_record = _learn_in_subprocesses(False)
+    during, during_record = _learn_in_subprocesses(True)
+    again, _ = _learn_in_subprocesses(True)
+    # Without the option SB3's order: every round after the step. With it, every round but
+    # the last (run when learn ends) while the next step is being simulated.
+    assert len(before.busy) > 100 and not any(before.busy)
+    assert all(during.busy[:-1]) and not during.busy[-1]
+    # The same updates at the same step boundaries, so checkpoints and logs see the same count.
+    assert during._n_updates == before._n_updates
+    assert during_record.updates == before_record.updates
+    # Each round one step later: other weights, reproducible under the seed.
+    weights = {k: v.clone() for k, v in during.policy.state_dict().items()}
+    assert not th.equal(
+        weights["q_net.heads.weight"], before.policy.state_dict()["q_net.heads.weight"]
+    )
+    for key, value in again.policy.state_dict().items():
+        th.testing.assert_close(value, weights[key], rtol=0, atol=0)
+    # Once learn is over the env is the caller's again.
+    assert during.get_env() is not None and not isinstance(during.get_env(), VecEnvWrapper)
+
+
+def test_train_while_stepping_changes_nothing_with_the_simulator_in_process():
+    env = IdentityMultiDiscreteEnv(ep_length=5)
+    plain = small_model(env)
+    plain.learn(300)
+    overlapped = small_model(IdentityMultiDiscreteEnv(ep_length=5), train_while_stepping=True)
+    overlapped.learn(300)
+    for key, value in plain.policy.state_dict().items():
+        th.testing.assert_close(value, overlapped.policy.state_dict()[key], rtol=0, atol=0)

@@ -648,3 +648,41 @@ def test_crowd_ranker_options_are_checked(crowd, message):
             replay_buffer_class=LandingReplayBuffer, policy_kwargs=landing_kwargs(),
         )  # fmt: skip
     env.close()
+
+
+def test_training_search_screens_in_bfloat16_and_keeps_the_full_searchs_choice(monkeypatch):
+    """On a CPU with fast bfloat16 a training-time search values its starts in bfloat16, keeps
+    the best 64 and takes their float32 values; its choice is the full search's. Acting
+    searches every start in float32, as before."""
+    from sb3_toss.bdqn import policies
+
+    env = gym.make("sb3_toss/Toss-v0")
+    model = small_landing_model(env, candidates=1024, n_critics=3)
+    q_net = model.q_net
+    obs = th.as_tensor(np.random.default_rng(4).uniform(-1, 1, (48, 6)), dtype=th.float32)
+    with th.no_grad():
+        # Outputs that differ between actions as a trained critic's do (an untrained one's
+        # values are all about the same).
+        for last in [q_net.heads, *(critic[-1] for critic in q_net.more_critics)]:
+            last.weight.mul_(20.0)
+        features = q_net.extract_features(obs, q_net.features_extractor)
+        start = q_net.starts_module(features, 1024)
+        full = q_net._critic(features, start)
+        monkeypatch.setattr(policies, "FAST_BFLOAT16", True)
+        kept, values = q_net._values(features, start, screen=True)
+        # The kept starts are 64 of the 1024, with their float32 values.
+        assert kept.shape == (48, policies.SCREEN_KEEP, 6)
+        np.testing.assert_array_equal(values.numpy(), q_net._critic(features, kept).numpy())
+        # What it keeps is as good as the best of all, up to bfloat16's rounding...
+        ratio = values.max(dim=1).values / full.max(dim=1).values
+        assert (ratio > 0.97).all() and (ratio == 1).float().mean() > 0.9
+        # ...and the 64 kept are among the best in float32 too, not any 64.
+        assert (values.mean(dim=1) > full.quantile(0.9, dim=1)).all()
+        screened = q_net.critic_values(obs, q_net.critic_greedy(obs))
+        acting = q_net.critic_greedy(obs, *q_net.act_search, acting=True)
+        monkeypatch.setattr(policies, "FAST_BFLOAT16", False)
+        assert (screened / q_net.critic_values(obs, q_net.critic_greedy(obs)) > 0.97).all()
+        np.testing.assert_array_equal(
+            acting.numpy(), q_net.critic_greedy(obs, *q_net.act_search, acting=True).numpy()
+        )
+    env.close()

@@ -11,6 +11,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv, VecEnvWrapper
 from torch.nn import functional as F
 
 from sb3_toss.bdqn.policies import (
@@ -104,6 +105,10 @@ class BranchingDQN(DQN):
         alone. Exploring actions are drawn uniformly from the landing critic's ``k`` best
         (epsilon is not used), and each gradient step fits the ranker to whether those
         tosses landed in the slot (cross-entropy); the critic is left as it is
+    :param train_while_stepping: With simulators in subprocesses (``SubprocVecEnv``): run
+        each step's gradient steps while the simulators compute the next step, instead of
+        after it. The updates are the same, one step later: the next action is chosen before
+        them and their minibatches do not hold the step being simulated
     :param stats_window_size: Window size for the rollout logging, specifying the number of
         episodes to average the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -150,6 +155,7 @@ class BranchingDQN(DQN):
         target_candidates: int = 32,
         target_sweeps: int = 1,
         crowd_training: bool = False,
+        train_while_stepping: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -221,6 +227,9 @@ class BranchingDQN(DQN):
         self.target_candidates = int(target_candidates)
         self.target_sweeps = int(target_sweeps)
         self.crowd_training = bool(crowd_training)
+        self.train_while_stepping = bool(train_while_stepping)
+        # Gradient steps waiting for the simulators' next step (train_while_stepping)
+        self._pending: list[tuple[int, int]] | None = None
 
         if _init_setup_model:
             self._setup_model()
@@ -235,7 +244,29 @@ class BranchingDQN(DQN):
                 'crowd_training=True needs a crowd ranker: policy_kwargs={"crowd": {}}'
             )
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_pending"]
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        if self._pending is not None:
+            self._pending.append((gradient_steps, batch_size))
+            return
+        self._train(gradient_steps, batch_size)
+
+    def _run_pending(self) -> None:
+        """The gradient steps deferred by :meth:`train` while learning with
+        ``train_while_stepping``."""
+        pending, self._pending = self._pending or [], None
+        threads = th.get_num_threads()
+        th.set_num_threads(1)
+        try:
+            for gradient_steps, batch_size in pending:
+                self._train(gradient_steps, batch_size)
+        finally:
+            th.set_num_threads(threads)
+            self._pending = []
+
+    def _train(self, gradient_steps: int, batch_size: int) -> None:
         # Switch to train mode (this affects batch norm / dropout)
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
@@ -482,11 +513,49 @@ class BranchingDQN(DQN):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBranchingDQN:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        env = self.env
+        overlap = self.train_while_stepping and env is not None and _in_subprocesses(env)
+        if overlap:
+            self.env, self._pending = _TrainWhileStepping(env, self._run_pending), []
+        try:
+            super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+            if overlap:
+                # The last step's updates, which no further step would run
+                self._run_pending()
+        finally:
+            if overlap:
+                self.env, self._pending = env, None
+        return self
+
+
+def _in_subprocesses(env: VecEnv) -> bool:
+    """Whether the innermost of ``env``'s vec-env wrappers steps in subprocesses."""
+    while isinstance(env, VecEnvWrapper):
+        env = env.venv
+    return isinstance(env, SubprocVecEnv)
+
+
+class _TrainWhileStepping(VecEnvWrapper):
+    """Runs the learner's waiting gradient steps between sending the actions to the
+    simulators and collecting what they did."""
+
+    def __init__(self, venv: VecEnv, run_pending: Any) -> None:
+        super().__init__(venv)
+        self._run_pending = run_pending
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.venv.step_async(actions)
+        self._run_pending()
+
+    def step_wait(self):
+        return self.venv.step_wait()

@@ -61,6 +61,22 @@ LANDING_OUTPUTS = 7
 HISTOGRAM_SPAN = (0.40, 0.15)
 #: Range the log-variances of a landing critic are clamped to (m^2, as e^x)
 LOG_VAR_RANGE = (-12.0, 4.0)
+#: A training-time search keeps this many of its starts from a bfloat16 pass over all of them
+#: and takes its values (and its choice) from a float32 pass over those alone
+SCREEN_KEEP = 64
+
+
+def _fast_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices natively (AVX512-BF16 or AMX): there a
+    bfloat16 pass costs about half a float32 one; elsewhere it costs more, and is not used."""
+    check = getattr(th.cpu, "_is_avx512_bf16_supported", None)
+    try:
+        return bool(check is not None and check())
+    except RuntimeError:
+        return False
+
+
+FAST_BFLOAT16 = _fast_bfloat16()
 
 
 #: A crowd ranker's defaults: the landing critic's best ``k`` actions it ranks, its hidden
@@ -563,10 +579,11 @@ class BranchingQNetwork(BasePolicy):
         full = super().extract_features(obs, self.features_extractor)
         return (full[:, start:stop] > 0.5).any(dim=1)
 
-    def crowd_proposals(self, obs: PyTorchObs) -> th.Tensor:
-        """The landing critic's ``k`` best aimed starts, best first: (batch, k, n_branches)."""
+    def crowd_proposals(self, obs: PyTorchObs, screen: bool = False) -> th.Tensor:
+        """The landing critic's ``k`` best aimed starts, best first: (batch, k, n_branches);
+        ``screen`` for the crowd stage's own (see :meth:`_values`)."""
         features = self.extract_features(obs, self.features_extractor)
-        return self._best_k(*self._aimed(features, self.act_search[0]))
+        return self._best_k(*self._aimed(features, self.act_search[0], screen))
 
     def _best_k(self, start: th.Tensor, q: th.Tensor) -> th.Tensor:
         """The crowd ranker's ``k`` proposals among ``start`` by their values ``q``."""
@@ -576,7 +593,7 @@ class BranchingQNetwork(BasePolicy):
     def crowd_sample(self, obs: PyTorchObs) -> th.Tensor:
         """One of the critic's ``k`` best actions drawn uniformly per observation (the crowd
         ranker's training data): 0-based bins, shape (batch, n_branches)."""
-        proposals = self.crowd_proposals(obs)
+        proposals = self.crowd_proposals(obs, screen=True)
         pick = th.randint(proposals.shape[1], (proposals.shape[0],), device=proposals.device)
         return proposals[th.arange(proposals.shape[0], device=proposals.device), pick]
 
@@ -756,12 +773,29 @@ class BranchingQNetwork(BasePolicy):
         the landing prior) and across it, each with its overflow bins."""
         return out[..., 2 : 2 + self.n_along], out[..., 2 + self.n_along : -1]
 
-    def _aimed(self, features: th.Tensor, candidates: int | None) -> tuple[th.Tensor, th.Tensor]:
+    def _aimed(
+        self, features: th.Tensor, candidates: int | None, screen: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
         """The observation's aimed starts (and the anchors) and the critic's values of them:
-        (batch, n, n_branches) and (batch, n)."""
+        (batch, n, n_branches) and (batch, n); ``screen``: see :meth:`_values`."""
         start = self.starts_module(features, candidates or self.candidates)
         if self.anchors:
             start = th.cat([start, self.anchor_actions.expand(start.shape[0], -1, -1)], dim=1)
+        return self._values(features, start, screen)
+
+    def _values(
+        self, features: th.Tensor, start: th.Tensor, screen: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """The critic's values of ``start`` (batch, n, n_branches). With ``screen`` (the
+        searches of training, on a CPU with fast bfloat16), only the :data:`SCREEN_KEEP`
+        starts a bfloat16 pass values most, with their float32 values: the search's choice is
+        the full one's unless its best start ranks below that many in bfloat16."""
+        if not (screen and FAST_BFLOAT16 and start.shape[1] > SCREEN_KEEP):
+            return start, self._critic(features, start)
+        with th.autocast("cpu", dtype=th.bfloat16):
+            rough = self._critic(features, start)
+        keep = rough.float().topk(SCREEN_KEEP, dim=1).indices
+        start = start.gather(1, keep.unsqueeze(-1).expand(-1, -1, self.n_branches))
         return start, self._critic(features, start)
 
     def _search(
@@ -777,17 +811,18 @@ class BranchingQNetwork(BasePolicy):
         batch = features.shape[0]
         proposals = None
         if self.starts_module is not None and (acting or self.starts_in_training):
-            start, q = self._aimed(features, candidates)
+            start, q = self._aimed(features, candidates, screen=not acting)
             if obs is not None and self.crowd is not None:
                 proposals = self._best_k(start, q)
-            index = q.max(dim=1).indices.view(-1, 1, 1).expand(-1, 1, self.n_branches)
-            best = start.gather(1, index).squeeze(1)
         else:
             start = self.start_actions[: candidates or self.candidates]
             if self.anchors:
                 start = th.cat([start, self.anchor_actions])
-            q = self._critic(features, start.unsqueeze(0).expand(batch, -1, -1))
-            best = start[q.max(dim=1).indices]
+            start, q = self._values(
+                features, start.unsqueeze(0).expand(batch, -1, -1), screen=not acting
+            )
+        index = q.max(dim=1).indices.view(-1, 1, 1).expand(-1, 1, self.n_branches)
+        best = start.gather(1, index).squeeze(1)
         # th.where rather than in-place slices: the same result, and a traced graph (export)
         # keeps the batch size free.
         factor = th.arange(self.n_branches, device=best.device)
