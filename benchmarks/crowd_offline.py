@@ -20,6 +20,7 @@ Usage::
 input, with it added to the ranker's logit, more gradient steps, half the data.
 """
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ from sb3_toss.envs.toss_env import (
 from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
 
 TRAIN_SEED = 100  # training scenes, apart from pt-table's (7) and the 48 environments'
+STAGE_TOSSES = 6144  # about the crowd stage's 6,000
 
 
 def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]:
@@ -106,6 +108,14 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "value-6k": ("+ value, 16 scenes", {"value": True, "share": 16 / 60}),
     "value-9k": ("+ value, 23 scenes", {"value": True, "share": 23 / 60}),
     "value-12k": ("+ value, 31 scenes", {"value": True, "share": 31 / 60}),
+    # The crowd stage replayed (``stage``): 6,144 tosses drawn one at a time, uniformly as
+    # the crowd stage does, or half of them the ranker's own choice.
+    "stage-uniform": ("stage, uniform", {"value": True, "stage": 1.0}),
+    "stage-half": ("stage, half ranker's", {"value": True, "stage": 0.5}),
+    "stage-ranker": ("stage, ranker's +10%", {"value": True, "stage": 0.1}),
+    "per-cell": ("+ value, per cell", {"value": True, "per_cell": True}),
+    "per-cell-6k": ("per cell, 16 scenes", {"value": True, "per_cell": True, "share": 16 / 60}),
+    "stage-per-cell": ("stage, per cell", {"value": True, "stage": 1.0, "per_cell": True}),
 }
 
 
@@ -127,11 +137,40 @@ def inputs(data: dict[str, np.ndarray], cells: bool = True, value: bool = False)
     return th.as_tensor(np.concatenate(parts, axis=1), dtype=th.float32)
 
 
-def fit(x: th.Tensor, y: th.Tensor, seed: int, steps: int = 1) -> th.nn.Module:
-    """An MLP [128, 128] fitted by cross-entropy with Adam (1e-3, minibatches of 64),
+class PerCell(th.nn.Module):
+    """A ranker additive over the eight cells: from everything but the cells an MLP gives a
+    base logit and, for each cell, what a box there and what a wall there adds to it."""
+
+    def __init__(self, n_inputs: int, cells: slice) -> None:
+        super().__init__()
+        self.cells = cells
+        width = cells.stop - cells.start
+        self.body = th.nn.Sequential(*create_mlp(n_inputs - width, 1 + 2 * width, [128, 128]))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        cells = x[:, self.cells]
+        out = self.body(th.cat([x[:, : self.cells.start], x[:, self.cells.stop :]], dim=1))
+        width = cells.shape[1]
+        box, wall = (cells > 0.5).float(), (cells < -0.5).float()
+        terms = box * out[:, 1 : 1 + width] + wall * out[:, 1 + width :]
+        return out[:, :1] + terms.sum(dim=1, keepdim=True)
+
+
+def ranker(n_inputs: int, per_cell: bool = False) -> th.nn.Module:
+    """The crowd stage's MLP [128, 128], or a :class:`PerCell` one (the cells after the six
+    grasp and target values)."""
+    if per_cell:
+        return PerCell(n_inputs, slice(6, 14))
+    return th.nn.Sequential(*create_mlp(n_inputs, 1, [128, 128]))
+
+
+def fit(
+    x: th.Tensor, y: th.Tensor, seed: int, steps: int = 1, per_cell: bool = False
+) -> th.nn.Module:
+    """A :func:`ranker` fitted by cross-entropy with Adam (1e-3, minibatches of 64),
     ``steps`` gradient steps per toss (the crowd stage takes one)."""
     th.manual_seed(seed)
-    net = th.nn.Sequential(*create_mlp(x.shape[1], 1, [128, 128]))
+    net = ranker(x.shape[1], per_cell)
     optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
     for _ in range(steps * len(x)):
         batch = th.randint(len(x), (64,))
@@ -139,6 +178,43 @@ def fit(x: th.Tensor, y: th.Tensor, seed: int, steps: int = 1) -> th.nn.Module:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+    return net
+
+
+def stage(
+    x: th.Tensor,
+    data: dict[str, np.ndarray],
+    tosses: int,
+    seed: int,
+    explore: float,
+    per_cell: bool = False,
+) -> th.nn.Module:
+    """The crowd stage replayed on the tossed data: each toss is a scene drawn at random and
+    one of its actions not yet tossed there, at random with probability ``explore`` and
+    otherwise the ranker's best; one gradient step per toss (minibatches of 64 of the tosses
+    made so far), the first 64 tosses at random."""
+    th.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    net = ranker(x.shape[1], per_cell)
+    optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
+    y = th.as_tensor(data["in_slot"], dtype=th.float32)
+    left = {int(s): list(np.flatnonzero(data["scene"] == s)) for s in np.unique(data["scene"])}
+    made: list[int] = []
+    for t in range(tosses):
+        scenes = [s for s, rows in left.items() if rows]
+        rows = left[scenes[rng.integers(len(scenes))]]
+        if t < 64 or rng.random() < explore:
+            pick = int(rng.integers(len(rows)))
+        else:
+            with th.no_grad():
+                pick = int(net(x[rows])[:, 0].argmax())
+        made.append(rows.pop(pick))
+        if len(made) >= 64:
+            batch = th.as_tensor(np.asarray(made)[rng.integers(len(made), size=64)])
+            loss = th.nn.functional.binary_cross_entropy_with_logits(net(x[batch])[:, 0], y[batch])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
     return net
 
 
@@ -178,13 +254,15 @@ def main() -> None:
     if getattr(model.q_net, "landing", None) is None or model.observation_space.shape == (4,):
         parser.error(f"{args.model}: not a target-conditioned landing critic")
     th.set_num_threads(1)
+    model_key = hashlib.sha256(Path(args.model).read_bytes()).hexdigest()[:12]
     sets = {}
     for name, scenes, seed in (
         ("train", args.train_scenes, TRAIN_SEED + args.seed),
         ("test", args.test_scenes, PT_TABLE_SEED + args.seed),
     ):
+        # Keyed by the model file too: another model's tosses are other data.
         path = (
-            Path(args.cache) / f"{obj.name}_{name}_{scenes}_{seed}_{args.k}.npz"
+            Path(args.cache) / f"{obj.name}_{model_key}_{name}_{scenes}_{seed}_{args.k}.npz"
             if args.cache
             else None
         )
@@ -214,7 +292,11 @@ def main() -> None:
         x_test = inputs(test, spec["cells"], spec["value"])
         y = th.as_tensor(data["in_slot"], dtype=th.float32)
         for seed in range(args.seeds):
-            net = fit(x, y, seed, spec["steps"])
+            per_cell = spec.get("per_cell", False)
+            if "stage" in spec:
+                net = stage(x, data, STAGE_TOSSES, seed, spec["stage"], per_cell)
+            else:
+                net = fit(x, y, seed, spec["steps"], per_cell)
             with th.no_grad():
                 score = net(x_test)[:, 0].numpy()
             if spec["fused"]:

@@ -88,6 +88,7 @@ def test_config_round_trip(tmp_path):
         ({"crowd_k": 0}, "crowd_k=0 must be a positive integer"),
         ({"crowd_k": "all"}, "crowd_k='all' must be an integer"),
         ({"crowd_value": "yes"}, "crowd_value='yes' must be true or false"),
+        ({"train_while_stepping": 1}, "train_while_stepping=1 must be true or false"),
         ({"head": "critic", "crowd_episodes": 5}, "crowd_episodes=5 needs head='landing'"),
         ({"paper_state": True, "crowd_episodes": 5}, "crowd_episodes=5 needs paper_state=False"),
         (
@@ -306,10 +307,17 @@ def test_interrupted_crowd_stage_resumes_from_its_checkpoint(tmp_path):
 
 
 def test_train_two_envs(tmp_path):
-    train(replace(TINY, n_envs=2, prior_episodes=0), tmp_path, progress_bar=False)
-    log = pd.read_csv(tmp_path / "rewards.csv")
+    config = replace(TINY, n_envs=2, prior_episodes=0)
+    model = train(config, tmp_path / "run", progress_bar=False)
+    log = pd.read_csv(tmp_path / "run" / "rewards.csv")
     assert (log["stage"] == "main").sum() == 20 and (log["stage"] == "crowd").sum() == 10
     assert set(log["env"]) == {0, 1}
+    # Its gradient steps ran while the simulators tossed: as many as in SB3's order.
+    assert model.train_while_stepping
+    plain = replace(config, train_while_stepping=False)
+    in_turn = train(plain, tmp_path / "in-turn", progress_bar=False)
+    assert not in_turn.train_while_stepping
+    assert model._n_updates == in_turn._n_updates > 0
 
 
 def test_cli_train_short_run(tmp_path, run_cli):

@@ -257,6 +257,8 @@ class BranchingDQN(DQN):
         """The gradient steps deferred by :meth:`train` while learning with
         ``train_while_stepping``."""
         pending, self._pending = self._pending or [], None
+        # The simulators have the cores meanwhile: more threads here only contend with them
+        # (one thread measured faster than two on two cores with two simulators).
         threads = th.get_num_threads()
         th.set_num_threads(1)
         try:

@@ -67,8 +67,9 @@ SCREEN_KEEP = 64
 
 
 def _fast_bfloat16() -> bool:
-    """Whether this CPU multiplies bfloat16 matrices natively (AVX512-BF16 or AMX): there a
-    bfloat16 pass costs about half a float32 one; elsewhere it costs more, and is not used."""
+    """Whether this CPU multiplies bfloat16 natively (AVX512-BF16, which every CPU with AMX
+    has too): there a bfloat16 pass costs about half a float32 one; elsewhere it would cost
+    more, and is not used. PyTorch's own check, private, hence the guard."""
     check = getattr(th.cpu, "_is_avx512_bf16_supported", None)
     try:
         return bool(check is not None and check())
