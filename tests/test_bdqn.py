@@ -500,10 +500,11 @@ def test_dummy_vec_env():
     vec_env.step(actions)
 
 
-def test_subproc_vec_env():
+def identity_envs_in_subprocesses() -> SubprocVecEnv:
+    """Two identity envs in subprocesses."""
     # fork: the child needs the env class from this test module, which a fresh
     # (forkserver/spawn) interpreter could not import.
-    vec_env = make_vec_env(
+    return make_vec_env(
         IdentityMultiDiscreteEnv,
         n_envs=2,
         seed=0,
@@ -511,6 +512,10 @@ def test_subproc_vec_env():
         vec_env_cls=SubprocVecEnv,
         vec_env_kwargs=dict(start_method="fork"),
     )
+
+
+def test_subproc_vec_env():
+    vec_env = identity_envs_in_subprocesses()
     try:
         model = small_model(vec_env)
         model.learn(200)
@@ -775,14 +780,7 @@ class UpdatesPerStep(BaseCallback):
 
 
 def _learn_in_subprocesses(overlap: bool) -> tuple[WatchedTraining, UpdatesPerStep]:
-    vec_env = make_vec_env(
-        IdentityMultiDiscreteEnv,
-        n_envs=2,
-        seed=0,
-        env_kwargs=dict(ep_length=5),
-        vec_env_cls=SubprocVecEnv,
-        vec_env_kwargs=dict(start_method="fork"),
-    )
+    vec_env = identity_envs_in_subprocesses()
     try:
         model = WatchedTraining(
             "MlpPolicy",
