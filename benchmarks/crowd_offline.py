@@ -17,7 +17,9 @@ Usage::
         --train-scenes 60 --test-scenes 20 --k 32 --seeds 3 [--variants cells value ...]
 
 ``--variants`` adds rankers to compare (:data:`VARIANTS`): with the critic's value as an
-input, with it added to the ranker's logit, more gradient steps, half the data.
+input, with it added to the ranker's logit, more gradient steps, less data, the crowd
+stage replayed toss by toss (with tosses chosen by the ranker), a ranker additive over the
+cells. The tossed data are cached per model file (``--cache``).
 """
 
 import hashlib
@@ -173,12 +175,18 @@ def fit(
     net = ranker(x.shape[1], per_cell)
     optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
     for _ in range(steps * len(x)):
-        batch = th.randint(len(x), (64,))
-        loss = th.nn.functional.binary_cross_entropy_with_logits(net(x[batch])[:, 0], y[batch])
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+        _step(net, optimizer, x, y, th.randint(len(x), (64,)))
     return net
+
+
+def _step(
+    net: th.nn.Module, optimizer: th.optim.Optimizer, x: th.Tensor, y: th.Tensor, batch: th.Tensor
+) -> None:
+    """One cross-entropy gradient step on the rows ``batch``."""
+    loss = th.nn.functional.binary_cross_entropy_with_logits(net(x[batch])[:, 0], y[batch])
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
 
 
 def stage(
@@ -211,10 +219,7 @@ def stage(
         made.append(rows.pop(pick))
         if len(made) >= 64:
             batch = th.as_tensor(np.asarray(made)[rng.integers(len(made), size=64)])
-            loss = th.nn.functional.binary_cross_entropy_with_logits(net(x[batch])[:, 0], y[batch])
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
+            _step(net, optimizer, x, y, batch)
     return net
 
 
@@ -284,7 +289,7 @@ def main() -> None:
     }
     for name in args.variants:
         spec = {"cells": True, "value": False, "fused": False, "steps": 1, "share": 1.0}
-        spec["pick"] = args.k
+        spec.update(pick=args.k, stage=None, per_cell=False)
         label, changes = VARIANTS[name]
         spec.update(changes)
         data = subset(train, spec["share"]) if spec["share"] < 1 else train
@@ -292,11 +297,10 @@ def main() -> None:
         x_test = inputs(test, spec["cells"], spec["value"])
         y = th.as_tensor(data["in_slot"], dtype=th.float32)
         for seed in range(args.seeds):
-            per_cell = spec.get("per_cell", False)
-            if "stage" in spec:
-                net = stage(x, data, STAGE_TOSSES, seed, spec["stage"], per_cell)
+            if spec["stage"] is not None:
+                net = stage(x, data, STAGE_TOSSES, seed, spec["stage"], spec["per_cell"])
             else:
-                net = fit(x, y, seed, spec["steps"], per_cell)
+                net = fit(x, y, seed, spec["steps"], spec["per_cell"])
             with th.no_grad():
                 score = net(x_test)[:, 0].numpy()
             if spec["fused"]:
