@@ -19,7 +19,12 @@ Usage::
 ``--variants`` adds rankers to compare (:data:`VARIANTS`): with the critic's value as an
 input, with it added to the ranker's logit, more gradient steps, less data, the crowd
 stage replayed toss by toss (with tosses chosen by the ranker), a ranker additive over the
-cells. The tossed data are cached per model file (``--cache``).
+cells, and rankers that also read a touch head (``crowd={"touch": True}``). For those, every
+training toss is tossed once more in an empty container, where its path says which of the
+eight cells it would have reached into (``sb3_toss.envs.clearance``); a touch head fitted to
+those labels (the main stage's kind of data: every cell from every toss) gives the ranker
+its opinion of the cells that hold a box. The tossed data are cached per model file
+(``--cache``).
 """
 
 import hashlib
@@ -30,8 +35,10 @@ import torch as th
 from crowded_scenes import scene_inputs, scene_parser
 from stable_baselines3.common.torch_layers import create_mlp
 
+from sb3_toss.bdqn.policies import TOUCH_DEPTHS
 from sb3_toss.commands.pt_table import PT_TABLE_SEED
 from sb3_toss.envs.arrangement import evaluation_set
+from sb3_toss.envs.clearance import cell_depths
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import (
@@ -92,6 +99,57 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
     return {key: np.array(value) for key, value in rows.items()}
 
 
+def replay_empty(model, obj, scenes: int, seed: int, data: dict[str, np.ndarray]) -> np.ndarray:
+    """Every toss of ``data`` (from :func:`collect` with the same scenes) tossed again in an
+    empty container: its :func:`~sb3_toss.envs.clearance.cell_depths`, shape (n, 16)."""
+    start = np.asarray(model.q_net.action_start)
+    world = World(obj, arm="hand")
+    envs = list(evaluation_set(obj, scenes, seed))
+    out = []
+    for scene, bins in zip(data["scene"], data["bins"], strict=True):
+        env = envs[int(scene)]
+        world.reset(None)
+        path: list = []
+        grasp = env.grasp_for(obj, 0)
+        execute_toss(world, env.slot, grasp, *action_to_angles(bins + start), None, path=path)
+        positions = np.array([p for p, _ in path]).reshape(-1, 3)
+        quaternions = np.array([q for _, q in path]).reshape(-1, 4)
+        out.append(cell_depths(positions, quaternions, obj, world.grid, env.slot).reshape(-1))
+    world.close()
+    return np.array(out, dtype=np.float32)
+
+
+def fit_touch(x: th.Tensor, hits: np.ndarray, seed: int) -> th.nn.Module:
+    """A touch head (an MLP as the crowd ranker's) fitted by cross-entropy to which cells the
+    tosses reached into (:data:`~sb3_toss.bdqn.policies.TOUCH_DEPTHS`), cells inside the grid
+    only: Adam (1e-3, minibatches of 64), one gradient step per toss."""
+    th.manual_seed(seed)
+    net = th.nn.Sequential(*create_mlp(x.shape[1], hits.shape[1], [128, 128]))
+    optimizer = th.optim.Adam(net.parameters(), lr=1e-3)
+    depth = np.repeat(TOUCH_DEPTHS, hits.shape[1] // 2)
+    y = th.as_tensor(np.nan_to_num(hits, nan=-1.0) > depth, dtype=th.float32)
+    weight = th.as_tensor(~np.isnan(hits), dtype=th.float32)
+    for _ in range(len(x)):
+        batch = th.randint(len(x), (64,))
+        loss = th.nn.functional.binary_cross_entropy_with_logits(
+            net(x[batch]), y[batch], weight=weight[batch]
+        )
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return net
+
+
+def touch_inputs(net: th.nn.Module, x: th.Tensor, cells: np.ndarray) -> th.Tensor:
+    """What the crowd ranker takes from a touch head: the log-probability that the toss meets
+    none of the cells that hold a box, and the head's logits for those cells (0 elsewhere)."""
+    boxes = th.as_tensor(np.tile(cells > 0.5, 2), dtype=th.float32)
+    with th.no_grad():
+        logits = net(x)
+    clear = (th.nn.functional.logsigmoid(-logits) * boxes).sum(dim=1, keepdim=True)
+    return th.cat([clear, logits * boxes], dim=1)
+
+
 #: The rankers compared, by name: their column's label, then whether they see the cells,
 #: the critic's own value of the action (its logit) as one more input, gradient steps per
 #: toss, the share of the training scenes they learn from, whether their logit is added to
@@ -118,6 +176,10 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "per-cell": ("+ value, per cell", {"value": True, "per_cell": True}),
     "per-cell-6k": ("per cell, 16 scenes", {"value": True, "per_cell": True, "share": 16 / 60}),
     "stage-per-cell": ("stage, per cell", {"value": True, "stage": 1.0, "per_cell": True}),
+    # With a touch head fitted to all training tosses replayed in an empty container (what
+    # the main stage gives it), the ranker on all of them or on the crowd stage's share.
+    "value-touch": ("+ value, touch", {"value": True, "touch": True}),
+    "value-touch-6k": ("+ value, touch, 16 sc.", {"value": True, "touch": True, "share": 16 / 60}),
 }
 
 
@@ -279,6 +341,23 @@ def main() -> None:
             path.parent.mkdir(parents=True, exist_ok=True)
             np.savez(path, **sets[name])
     train, test = sets["train"], sets["test"]
+    touch_heads: list[th.nn.Module] = []
+    if any(VARIANTS[name][1].get("touch") for name in args.variants):
+        seed = TRAIN_SEED + args.seed
+        path = (
+            Path(args.cache)
+            / f"{obj.name}_{model_key}_empty_{args.train_scenes}_{seed}_{args.k}.npy"
+            if args.cache
+            else None
+        )
+        if path is not None and path.exists():
+            hits = np.load(path)
+        else:
+            hits = replay_empty(model, obj, args.train_scenes, seed, train)
+            if path is not None:
+                np.save(path, hits)
+        x_touch = inputs(train, cells=False)
+        touch_heads = [fit_touch(x_touch, hits, 100 + s) for s in range(args.seeds)]
     print(
         f"{len(train['in_slot'])} training tosses ({train['in_slot'].mean():.0%} in slot), "
         f"{len(test['in_slot'])} test tosses, K = {args.k}"
@@ -289,14 +368,22 @@ def main() -> None:
     }
     for name in args.variants:
         spec = {"cells": True, "value": False, "fused": False, "steps": 1, "share": 1.0}
-        spec.update(pick=args.k, stage=None, per_cell=False)
+        spec.update(pick=args.k, stage=None, per_cell=False, touch=False)
         label, changes = VARIANTS[name]
         spec.update(changes)
         data = subset(train, spec["share"]) if spec["share"] < 1 else train
         x = inputs(data, spec["cells"], spec["value"])
         x_test = inputs(test, spec["cells"], spec["value"])
         y = th.as_tensor(data["in_slot"], dtype=th.float32)
+        x_all = x
         for seed in range(args.seeds):
+            if spec["touch"]:
+                head = touch_heads[seed]
+                x = th.cat([x_all, touch_inputs(head, inputs(data, cells=False), data["cells"])], 1)
+                x_test = th.cat(
+                    [inputs(test, spec["cells"], spec["value"]),
+                     touch_inputs(head, inputs(test, cells=False), test["cells"])], 1
+                )  # fmt: skip
             if spec["stage"] is not None:
                 net = stage(x, data, STAGE_TOSSES, seed, spec["stage"], spec["per_cell"])
             else:

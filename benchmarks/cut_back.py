@@ -1,7 +1,8 @@
 """
 Cut a finished ``sb3-toss train`` run back to its crowd stage's start, optionally with
-another crowd ranker (``--crowd-value``), so that ``sb3-toss train --resume`` redoes only
-the crowd stage.
+another crowd ranker (``--crowd-value``, ``--crowd-touch``) or another seed for the crowd
+stage (``--seed``: its tosses and its ranker's first weights), so that ``sb3-toss train
+--resume`` redoes only the crowd stage.
 
 The crowd stage never changes the critic or its optimizer state, so both come from the
 finished model; the ranker's weights are those the run's own seeded main-stage build
@@ -14,6 +15,9 @@ Usage::
 
     python benchmarks/cut_back.py report/seed0/runs/O1 runs/O1-cut --crowd-value 1
     sb3-toss train --resume runs/O1-cut
+
+A touch head (``--crowd-touch 1``) learns in the main stage, so a run whose main stage had
+none cannot be cut back to one.
 """
 
 import argparse
@@ -29,12 +33,27 @@ from sb3_toss.errors import UsageError
 from sb3_toss.training import Progress, TrainConfig, _toss_env, build_model, env_kwargs
 
 
-def cut_back(src: Path, dst: Path, crowd_value: bool) -> int:
-    """Write the cut-back run into ``dst``; return the log's rows kept."""
+def cut_back(
+    src: Path,
+    dst: Path,
+    crowd_value: bool,
+    crowd_touch: bool | None = None,
+    seed: int | None = None,
+) -> int:
+    """Write the cut-back run into ``dst``; return the log's rows kept. ``None``: the run's
+    own setting."""
     state = src / "checkpoint" / "state.json"
     if not state.exists() or not Progress.load(state).finished:
         raise UsageError(f"{src}: not a finished run")
-    config = replace(TrainConfig.load(src / "config.json"), crowd_value=crowd_value)
+    config = TrainConfig.load(src / "config.json")
+    if crowd_touch and not config.crowd_touch:
+        raise UsageError(f"{src}: its main stage trained no touch head")
+    config = replace(
+        config,
+        crowd_value=crowd_value,
+        crowd_touch=config.crowd_touch if crowd_touch is None else crowd_touch,
+        seed=config.seed if seed is None else seed,
+    )
     if not config.crowd:
         raise UsageError(f"{src}: the run has no crowd stage")
     env = DummyVecEnv([lambda: _toss_env(**env_kwargs(config, "main"))])
@@ -45,11 +64,16 @@ def cut_back(src: Path, dst: Path, crowd_value: bool) -> int:
     names = [n for n, _ in fresh.policy.q_net.named_parameters()]
     ranker = {i for i, n in enumerate(names) if n.startswith("crowd")}
     optimizer = old["policy.optimizer"]
+    # The critic's parameters come first, so their indices are the same in both; the ranker's
+    # and a touch head's (whose optimizer is its own) are left fresh.
     optimizer = {
         "state": {i: s for i, s in optimizer["state"].items() if i not in ranker},
-        "param_groups": optimizer["param_groups"],
+        "param_groups": new["policy.optimizer"]["param_groups"],
     }
-    fresh.set_parameters({"policy": policy, "policy.optimizer": optimizer}, exact_match=True)
+    parameters = {"policy": policy, "policy.optimizer": optimizer}
+    if fresh.touch_optimizer is not None:
+        parameters["touch_optimizer"] = old["touch_optimizer"]
+    fresh.set_parameters(parameters, exact_match=True)
     env.close()
     dst.mkdir(parents=True)
     fresh.save(dst / "model.zip")
@@ -70,12 +94,15 @@ def main() -> None:
     parser.add_argument("run", help="a finished run folder")
     parser.add_argument("out", help="a new folder for the cut-back run")
     parser.add_argument("--crowd-value", type=int, choices=[0, 1], default=1)
+    parser.add_argument("--crowd-touch", type=int, choices=[0, 1], help="default: the run's")
+    parser.add_argument("--seed", type=int, help="the crowd stage's seed (default: the run's)")
     args = parser.parse_args()
     src, dst = Path(args.run), Path(args.out)
     if dst.exists():
         parser.error(f"{dst}: exists")
     try:
-        rows = cut_back(src, dst, bool(args.crowd_value))
+        touch = None if args.crowd_touch is None else bool(args.crowd_touch)
+        rows = cut_back(src, dst, bool(args.crowd_value), touch, args.seed)
     except UsageError as exc:
         parser.error(str(exc))
     print(

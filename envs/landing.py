@@ -33,7 +33,8 @@ _FELL_OFF = 0.015
 
 
 class LandingSamples(NamedTuple):
-    """SB3's ``ReplayBufferSamples`` and the tosses' landings, shape (batch, 6)."""
+    """SB3's ``ReplayBufferSamples`` and the tosses' landings, shape (batch, 6); with
+    ``Toss-v0(cell_hits=True)``, the tosses' ``info["cell_hits"]`` too, shape (batch, 16)."""
 
     observations: th.Tensor
     actions: th.Tensor
@@ -42,6 +43,7 @@ class LandingSamples(NamedTuple):
     rewards: th.Tensor
     discounts: th.Tensor | None
     landings: th.Tensor
+    cell_hits: th.Tensor | None = None
 
 
 #: What the last of :data:`LANDING_FIELDS` may hold: the box rests upright with its centre
@@ -98,6 +100,8 @@ class LandingReplayBuffer(ReplayBuffer):
         )
         self.label = label
         self.landings = np.zeros((self.buffer_size, self.n_envs, len(LANDING_FIELDS)), np.float32)
+        # Allocated by the first toss that brings them (Toss-v0(cell_hits=True)).
+        self.cell_hits: np.ndarray | None = None
 
     def add(
         self,
@@ -112,6 +116,11 @@ class LandingReplayBuffer(ReplayBuffer):
         if missing:
             raise UsageError(f"LandingReplayBuffer needs Toss-v0's info, missing {missing}")
         self.landings[self.pos] = [landing_row(info, self.label) for info in infos]
+        if "cell_hits" in infos[0]:
+            if self.cell_hits is None:
+                shape = (self.buffer_size, self.n_envs, len(infos[0]["cell_hits"]))
+                self.cell_hits = np.full(shape, np.nan, np.float32)
+            self.cell_hits[self.pos] = [info["cell_hits"] for info in infos]
         super().add(obs, next_obs, action, reward, done, infos)
 
     def _get_samples(
@@ -129,4 +138,10 @@ class LandingReplayBuffer(ReplayBuffer):
             self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
         )
         samples = tuple(map(self.to_torch, data))
-        return LandingSamples(*samples, None, self.to_torch(self.landings[batch_inds, env_indices]))
+        hits = self.cell_hits
+        return LandingSamples(
+            *samples,
+            None,
+            self.to_torch(self.landings[batch_inds, env_indices]),
+            None if hits is None else self.to_torch(hits[batch_inds, env_indices]),
+        )

@@ -168,11 +168,14 @@ def execute_toss(
     neighbours: dict[tuple[int, int], int] | None = None,
     settings: TossSettings = TossSettings(),
     on_step: Callable[[int], None] | None = None,
+    path: list[tuple[tuple, tuple]] | None = None,
 ) -> TossOutcome:
     """Toss the held box into ``slot`` with joints 2-4 swinging from ``start_angles`` through
     ``release_angles`` (rad). The world must already hold the neighbours (``World.reset``).
 
     ``on_step(k)``, if given, is called after every physics step (e.g. to record frames).
+    ``path``, if given, receives the released box's (position, quaternion) every time the
+    flight loop reads it (every ``settings.contact_every`` steps).
     """
     sim, arm, obj, grid = world.sim, world.arm, world.obj, world.grid
     neighbours = neighbours or {}
@@ -233,6 +236,8 @@ def execute_toss(
         k += n
         t = k * dt
         pos, lin, ang = sim.motion(box)
+        if path is not None:
+            path.append((pos, sim.pose(box)[1]))
         roll += abs(ang[0] * lat_x + ang[1] * lat_y) * n * dt
         yaw += abs(ang[2]) * n * dt
         for body, link in sim.contact_bodies(box):

@@ -15,6 +15,7 @@ from sb3_toss.objects import BoxObject, custom_object, get_object
 from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpattern, side_kinds
 from sb3_toss.reward import RewardConfig, reward_terms
 
+from .clearance import cell_depths
 from .relabel import TossRelabeller
 from .robot import GraspState, plane_distance
 from .scene import ARM_BASE_XY, Grid, World
@@ -167,6 +168,10 @@ class TossEnv(gym.Env):
     :param arm: ``"hand"`` (default, the fast toss: the gripper alone moved along the arm's
         kinematics) or ``"full"`` (the articulated arm under joint motors); see
         :class:`~sb3_toss.envs.scene.World`
+    :param cell_hits: ``info["cell_hits"]`` (16 values, :func:`~sb3_toss.envs.clearance.cell_depths`
+        flattened): how deep the box's path reached into a box standing in each of the
+        eight cells around the slot, in flight then on the shelf, NaN outside the grid
+        (about a tenth more time per toss)
     """
 
     #: ``render_fps``: frames per simulated second of ``"rgb_array_list"`` (the simulated
@@ -187,6 +192,7 @@ class TossEnv(gym.Env):
         episode_length: int = 30,
         render_mode: str | None = None,
         arm: str = "hand",
+        cell_hits: bool = False,
     ) -> None:
         super().__init__()
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -200,6 +206,9 @@ class TossEnv(gym.Env):
         self.reward_config = reward_config or RewardConfig()
         self.episode_length = int(episode_length)
         self.render_mode = render_mode
+        if not isinstance(cell_hits, bool):
+            raise UsageError(f"cell_hits={cell_hits!r} must be true or false")
+        self.cell_hits = cell_hits
         self._frames: list[np.ndarray] = []
         self.fixed_pattern = parse_cpattern(cpattern) if cpattern is not None else None
         if cpattern is not None and not neighbours:
@@ -342,8 +351,16 @@ class TossEnv(gym.Env):
                 if k % every == 0:
                     self._frames.append(self._frame())
 
+        path: list[tuple[tuple, tuple]] | None = [] if self.cell_hits else None
         outcome = execute_toss(
-            self.world, self._slot, self._grasp, start, release, neighbours, on_step=on_step
+            self.world,
+            self._slot,
+            self._grasp,
+            start,
+            release,
+            neighbours,
+            on_step=on_step,
+            path=path,
         )
         terms = reward_terms(outcome, self.reward_config)
         reward = float(terms["reward"])
@@ -363,10 +380,19 @@ class TossEnv(gym.Env):
             grasp_angle=math.degrees(self._grasp.angle),
             grasp_width=self._grasp.width,
         )
+        if path is not None:
+            # What the crowd ranker's touch head learns (sb3_toss.envs.clearance).
+            info["cell_hits"] = self._cell_hits(path)
         self._steps += 1
         self._draw_grasp()
         truncated = self._steps >= self.episode_length
         return self._obs(), reward, False, truncated, info
+
+    def _cell_hits(self, path: list[tuple[tuple, tuple]]) -> np.ndarray:
+        positions = np.array([p for p, _ in path]).reshape(-1, 3)
+        quaternions = np.array([q for _, q in path]).reshape(-1, 4)
+        depths = cell_depths(positions, quaternions, self.obj, self.world.grid, self._slot)
+        return depths.reshape(-1).astype(np.float32)
 
     def render(self) -> np.ndarray | list[np.ndarray] | None:
         if self.render_mode == "rgb_array":

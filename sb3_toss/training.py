@@ -55,6 +55,9 @@ PAPER_LEARNER: dict[str, Any] = {
 
 
 DEFAULT_RELABEL_RATIO = 0.8
+#: ``crowd_pick``'s values: the network's ``crowd={"pick": ...}`` (``sb3_toss.bdqn.policies.
+#: CROWD_PICKS``, the same, checked by the tests; kept here so that a config needs no torch)
+CROWD_PICKS = ("ranker", "touch")
 #: The crowd stage's length as a share of the main stage's episodes (``crowd_episodes=None``)
 CROWD_SHARE = 0.2
 #: Share of the slots beyond the target's four sides that hold a box in the crowd stage, as
@@ -84,7 +87,7 @@ _FLOATS = (
     "learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
     "exploration_fraction", "local_noise", "fill",
 )  # fmt: skip
-_STRS = ("object_name", "arm", "head", "td_target", "branch_exploration")
+_STRS = ("object_name", "arm", "head", "td_target", "branch_exploration", "crowd_pick")
 _BOOLS = (
     "paper_state",
     "neighbours",
@@ -93,6 +96,7 @@ _BOOLS = (
     "aimed_search",
     "aimed_training",
     "crowd_value",
+    "crowd_touch",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -242,6 +246,14 @@ class TrainConfig:
     :param crowd_value: the crowd ranker also takes the critic's own value of each action (the
         logit of its probability of success) as an input (default: 2.6 points more in slot
         offline for O1 and for O2, ``benchmarks/crowd_offline.py --variants cells value``)
+    :param crowd_touch: the crowd ranker also takes a touch head's opinion of which of the
+        eight cells around the slot each action's box would reach into, learned during the
+        main stage from every toss in the open container (``Toss-v0(cell_hits=True)``;
+        ``crowd={"touch": True}``)
+    :param crowd_pick: how the model chooses among the critic's ``crowd_k`` best where a box
+        stands around the slot: ``"ranker"`` (the crowd ranker) or ``"touch"`` (the critic's
+        probability of landing times the touch head's of meeting no box; needs
+        ``crowd_touch``, and no crowd stage: ``crowd_episodes`` defaults to 0)
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -287,6 +299,8 @@ class TrainConfig:
     crowd_episodes: int | None = None
     crowd_k: int = 32
     crowd_value: bool = True
+    crowd_touch: bool = False
+    crowd_pick: str = "ranker"
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -376,7 +390,14 @@ class TrainConfig:
                 raise UsageError(f"{name}={value!r} must be 0 or more")
         if self.crowd_k < 1:
             raise UsageError(f"crowd_k={self.crowd_k} must be a positive integer")
-        if self.crowd_episodes:
+        if self.crowd_pick not in CROWD_PICKS:
+            raise UsageError(f"crowd_pick={self.crowd_pick!r}: expected one of {CROWD_PICKS}")
+        if self.crowd_pick == "touch" and not self.crowd_touch:
+            raise UsageError("crowd_pick='touch' needs the touch head: crowd_touch=true")
+        if self.crowd_episodes or self.crowd_pick == "touch":
+            what = "crowd_pick='touch'" if self.crowd_pick == "touch" else "crowd_episodes"
+            if what == "crowd_episodes":
+                what = f"crowd_episodes={self.crowd_episodes}"
             needs = (
                 ("head='landing'", self.head == "landing"),
                 ("paper_state=False", not self.paper_state),
@@ -385,9 +406,9 @@ class TrainConfig:
                     not self.observe_neighbours,
                 ),
             )
-            for what, met in needs:
+            for need, met in needs:
                 if not met:
-                    raise UsageError(f"crowd_episodes={self.crowd_episodes} needs {what}")
+                    raise UsageError(f"{what} needs {need}")
         memory = _physical_memory()
         if memory and self.buffer_size * _BYTES_PER_TRANSITION > memory // 2:
             raise UsageError(
@@ -455,12 +476,15 @@ class TrainConfig:
             return self.crowd_episodes
         if self.head != "landing" or self.paper_state or self.observe_neighbours:
             return 0
+        if self.crowd_pick == "touch":  # the ranker would never be asked
+            return 0
         return max(1, round(CROWD_SHARE * self.episodes))
 
     @property
     def crowd(self) -> bool:
-        """Whether the run has a crowd stage (and its model a crowd ranker)."""
-        return self.n_crowd_episodes > 0
+        """Whether the model chooses among the critic's best where a box is around the slot
+        (a crowd stage, or ``crowd_pick="touch"``): it then observes the eight cells."""
+        return self.n_crowd_episodes > 0 or self.crowd_pick == "touch"
 
     def stage_timesteps(self, stage: str) -> int:
         episodes = {
@@ -521,6 +545,8 @@ def env_kwargs(config: TrainConfig, stage: str) -> dict[str, Any]:
         "fill": CROWD_FILL if stage == "crowd" else config.fill,
         "observe_neighbours": config.observe_neighbours or config.crowd,
         "arm": config.arm,
+        # The touch head learns from the open container's tosses, where no box altered them.
+        "cell_hits": config.crowd and config.crowd_touch and stage == "main",
         "reward_config": replace(config.reward, mode="prior" if stage == "prior" else "main"),
         "episode_length": config.episode_length,
     }
@@ -581,6 +607,10 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
         kwargs.update(landing={}, sweeps=0)
         if config.crowd:
             kwargs["crowd"] = {"k": config.crowd_k, "value": config.crowd_value}
+            if config.crowd_touch:  # else as saved before the touch head
+                kwargs["crowd"]["touch"] = True
+            if config.crowd_pick != "ranker":
+                kwargs["crowd"]["pick"] = config.crowd_pick
     return kwargs
 
 

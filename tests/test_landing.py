@@ -606,10 +606,23 @@ def test_crowd_ranker_learns_a_label_that_couples_the_cells_and_the_action(value
     env.close()
 
 
-@pytest.mark.parametrize("value", [False, True])
-def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, value):
-    env = gym.make("sb3_toss/Toss-v0", neighbours=True, fill=0.5, observe_neighbours=True)
-    model = crowd_model(env, value=value)
+@pytest.mark.parametrize(
+    "value, touch, pick",
+    [
+        (False, False, "ranker"),
+        (True, False, "ranker"),
+        (True, True, "ranker"),
+        (True, True, "touch"),
+    ],
+)
+def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, value, touch, pick):
+    env = gym.make(
+        "sb3_toss/Toss-v0", neighbours=True, fill=0.5, observe_neighbours=True, cell_hits=touch
+    )
+    model = crowd_model(env, value=value, touch=touch, pick=pick)
+    if touch:  # a main stage first, where the touch head learns
+        model.learn(64)
+        assert model.touch_optimizer.state_dict()["state"][0]["step"] > 0
     model.crowd_training = True
     model.learn(64)
     assert bool(model.q_net.crowd_ready)
@@ -618,11 +631,108 @@ def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, va
     acted, _ = model.predict(obs, deterministic=True)
     model.save(tmp_path / "crowd.zip")
     loaded = load_toss_model(tmp_path / "crowd.zip")
-    assert loaded.q_net.crowd == {"k": 8, "net_arch": [32, 32], "cells": [4, 12], "value": value}
+    assert loaded.q_net.crowd == {
+        "k": 8, "net_arch": [32, 32], "cells": [4, 12], "value": value, "touch": touch,
+        "pick": pick,
+    }  # fmt: skip
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
+    if touch:  # the touch head's optimizer too, for a run that continues
+        saved = model.touch_optimizer.state_dict()["state"]
+        for key, state in loaded.touch_optimizer.state_dict()["state"].items():
+            assert th.equal(state["exp_avg"], saved[key]["exp_avg"])
     np.testing.assert_array_equal(
         BranchingDQN.load(tmp_path / "crowd.zip").predict(obs, deterministic=True)[0], acted
     )
+    env.close()
+
+
+def _touch_rows(rng: np.random.Generator, n: int):
+    """Tosses in the open container whose cells' labels depend on the action and the
+    observation: the cell nearer the arm (the second) is met in flight exactly when the first
+    bin is in its upper half, the cell beyond the slot (the seventh) is slid 2 cm into on the
+    shelf exactly when the grasp's first value is positive, the first cell is outside the
+    grid."""
+    obs = rng.uniform(-1, 1, (n, 14)).astype(np.float32)
+    obs[:, 4:12] = 0.0
+    bins = np.stack([rng.integers(k, size=n) for k in NVEC], 1)
+    hits = np.full((n, 16), -0.05, np.float32)
+    hits[:, 1] = np.where(bins[:, 0] >= 14, 0.01, -0.01)
+    hits[:, 8 + 6] = np.where(obs[:, 0] > 0, 0.02, 0.005)
+    hits[:, [0, 8]] = np.nan
+    return obs, bins, hits
+
+
+def _fill_touch_buffer(model: BranchingDQN, rows) -> None:
+    for o, b, h in zip(*rows, strict=True):
+        info = {"released": True, "d_z": SHELF_HEIGHT + 0.02, "landing_s": 0.5, "d_x": 0.0,
+                "dx_signed": 0.0, "dy_signed": 0.0, "in_slot": bool(h[1] < 0), "cell_hits": h}  # fmt: skip
+        model.replay_buffer.add(o[None], o[None], b[None], np.zeros(1), np.zeros(1), [info])
+
+
+def test_touch_head_learns_the_cells_beside_the_critic_without_moving_it():
+    """Every gradient step of the main stage also steps the touch head, on the same
+    minibatch, and the critic trains exactly as it does without a touch head (bit for bit).
+    The head fits which cells each toss reached into (>= 90% right on new rows for both
+    labelled cells, chance 50%); the cell outside the grid is left out."""
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    rows = _touch_rows(np.random.default_rng(0), 3000)
+    models = {}
+    for touch in (False, True):
+        model = crowd_model(env, touch=touch)
+        model._setup_learn(1)
+        _fill_touch_buffer(model, rows)
+        np.random.seed(0)  # noqa: NPY002 - SB3's buffers sample from NumPy's global generator
+        model.train(gradient_steps=50, batch_size=64)
+        models[touch] = model
+    plain, touching = (dict(models[t].q_net.named_parameters()) for t in (False, True))
+    assert set(touching) - set(plain) == {n for n in touching if n.startswith("touch_net.")}
+    assert all(th.equal(plain[n], touching[n]) for n in plain if not n.startswith("crowd_net."))
+    model = models[True]
+    assert model.touch_optimizer.state_dict()["state"][0]["step"] == 50
+    # The touch head's own steps alone, as training takes them, until it has seen the rows.
+    for _ in range(3000):
+        loss = model._touch_loss(model.replay_buffer.sample(64))
+        model.touch_optimizer.zero_grad()
+        loss.backward()
+        model.touch_optimizer.step()
+    assert th.isfinite(loss)  # the NaN depths of the cell outside the grid are left out
+    obs, bins, hits = _touch_rows(np.random.default_rng(1), 1000)
+    with th.no_grad():
+        logits = model.q_net.touch_logits(th.as_tensor(obs), th.as_tensor(bins)[:, None])
+    predicted = logits[:, 0].numpy() > 0
+    assert (predicted[:, 1] == (hits[:, 1] > 0)).mean() >= 0.9
+    assert (predicted[:, 8 + 6] == (hits[:, 8 + 6] > 0.01)).mean() >= 0.9
+    env.close()
+
+
+def test_crowd_ranker_reads_the_touch_heads_opinion_of_the_boxed_cells():
+    """A ranker whose weights read only the touch input, how likely the toss is to meet none
+    of the cells that hold a box (the sum of log(1 - p) over them), picks the proposal the
+    touch head rates clearest of those cells, and the cells without a box do not count."""
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    model = crowd_model(env, touch=True)
+    q_net = model.q_net
+    q_net.crowd_ready.fill_(True)
+    obs = np.random.default_rng(6).uniform(-1, 1, (5, 14)).astype(np.float32)
+    obs[:, 4:12] = 0.0
+    obs[:, 5] = 1.0  # a box in the cell nearer the arm
+    obs[:, 10] = -1.0  # a wall beyond the slot
+    first, second, last = (m for m in q_net.crowd_net if isinstance(m, th.nn.Linear))
+    with th.no_grad():
+        for layer in (first, second, last):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        first.weight[0, -17] = 1.0  # the clear-of-boxes input, before the 16 cell logits
+        first.bias[0] = 100.0  # keep the ReLU open
+        second.weight[0, 0] = 1.0
+        last.weight[0, 0] = 1.0
+        proposals = q_net.crowd_proposals(th.as_tensor(obs))
+        touch = q_net.touch_logits(th.as_tensor(obs), proposals)
+    clear = (th.nn.functional.logsigmoid(-touch[..., [1, 9]])).sum(-1).numpy()
+    acted, _ = model.predict(obs, deterministic=True)
+    start = np.asarray(q_net.action_start)
+    for i in range(5):
+        np.testing.assert_array_equal(acted[i] - start, proposals[i, np.argmax(clear[i])].numpy())
     env.close()
 
 
@@ -634,6 +744,10 @@ def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, va
         ({"cells": [4, 20]}, "crowd cells=\\[4, 20\\]"),
         ({"size": 3}, "expected a dict with keys among"),
         ({"value": "yes"}, "crowd value='yes' must be true or false"),
+        ({"touch": 1}, "crowd touch=1 must be true or false"),
+        ({"touch": True, "cells": [4, 10]}, "touch=True needs the eight cells"),
+        ({"pick": "best"}, "crowd pick='best': expected one of"),
+        ({"pick": "touch"}, "crowd pick='touch' needs the touch head"),
     ],
 )
 def test_crowd_ranker_options_are_checked(crowd, message):

@@ -88,6 +88,9 @@ def test_config_round_trip(tmp_path):
         ({"crowd_k": 0}, "crowd_k=0 must be a positive integer"),
         ({"crowd_k": "all"}, "crowd_k='all' must be an integer"),
         ({"crowd_value": "yes"}, "crowd_value='yes' must be true or false"),
+        ({"crowd_touch": 1}, "crowd_touch=1 must be true or false"),
+        ({"crowd_pick": "best"}, "crowd_pick='best': expected one of"),
+        ({"crowd_pick": "touch"}, "crowd_pick='touch' needs the touch head"),
         ({"train_while_stepping": 1}, "train_while_stepping=1 must be true or false"),
         ({"head": "critic", "crowd_episodes": 5}, "crowd_episodes=5 needs head='landing'"),
         ({"paper_state": True, "crowd_episodes": 5}, "crowd_episodes=5 needs paper_state=False"),
@@ -156,28 +159,75 @@ def test_crowd_stage_trains_the_ranker_and_leaves_the_critic_as_the_main_stage_m
 ):
     """The critic does not read the cells the crowd stage adds to the observation: its
     weights after a run with the crowd stage are those of the same run without it, and of a
-    run whose ranker does not read the critic's value."""
+    run whose ranker does not read the critic's value. The touch head learned during the main
+    stage, beside the critic and without moving it."""
     config = replace(TINY, prior_episodes=0)
     with_crowd = train(config, tmp_path / "crowd", progress_bar=False)
     without = train(replace(config, crowd_episodes=0), tmp_path / "plain", progress_bar=False)
     no_value = train(replace(config, crowd_value=False), tmp_path / "novalue", progress_bar=False)
+    touching = train(replace(config, crowd_touch=True), tmp_path / "touch", progress_bar=False)
     assert with_crowd.q_net.crowd["value"] and not no_value.q_net.crowd["value"]
+    assert not with_crowd.q_net.crowd["touch"] and with_crowd.touch_optimizer is None
+    assert touching.q_net.crowd["touch"] and touching.touch_optimizer.state_dict()["state"]
+    touch_state = touching.q_net.state_dict()
     no_value_state = no_value.q_net.state_dict()
     assert with_crowd.observation_space.shape == (14,)
     assert without.observation_space.shape == (6,) and without.q_net.crowd is None
     crowd_state = with_crowd.q_net.state_dict()
     plain_state = without.q_net.state_dict()
     assert {k for k in crowd_state if not k.startswith("crowd")} == set(plain_state)
+    assert {k for k in touch_state if not k.startswith(("crowd", "touch"))} == set(plain_state)
     for name, value in plain_state.items():
         assert th.equal(crowd_state[name], value), name
         assert th.equal(no_value_state[name], value), name
+        assert th.equal(touch_state[name], value), name
     log = pd.read_csv(tmp_path / "crowd" / "rewards.csv")
     plain_log = pd.read_csv(tmp_path / "plain" / "rewards.csv")
     pd.testing.assert_frame_equal(log[log["stage"] == "main"], plain_log)
-    no_value_log = pd.read_csv(tmp_path / "novalue" / "rewards.csv")
-    pd.testing.assert_frame_equal(no_value_log[no_value_log["stage"] == "main"], plain_log)
+    for other in ("novalue", "touch"):
+        other_log = pd.read_csv(tmp_path / other / "rewards.csv")
+        pd.testing.assert_frame_equal(other_log[other_log["stage"] == "main"], plain_log)
     # The crowd stage's tosses were among boxes: C-patterns with movable neighbours.
     assert log.loc[log["stage"] == "crowd", "cpattern"].str.contains("M[1-4]").any()
+
+
+def test_crowd_picks_are_the_networks():
+    from sb3_toss.bdqn.policies import CROWD_PICKS as network_picks
+    from sb3_toss.training import CROWD_PICKS
+
+    assert CROWD_PICKS == network_picks
+
+
+def test_touch_pick_skips_the_crowd_stage_and_chooses_by_the_touch_head(tmp_path):
+    """``crowd_pick="touch"``: no crowd stage, a model that observes the cells and, where a
+    box stands beside the slot, tosses the one of the critic's best with the highest touch
+    score; the critic is the one a run without it trains."""
+    config = replace(TINY, prior_episodes=0, crowd_touch=True, crowd_pick="touch")
+    assert config.n_crowd_episodes == 0
+    model = train(config, tmp_path / "pick", progress_bar=False)
+    plain = train(
+        replace(TINY, prior_episodes=0, crowd_episodes=0), tmp_path / "plain", progress_bar=False
+    )
+    log = pd.read_csv(tmp_path / "pick" / "rewards.csv")
+    assert set(log["stage"]) == {"main"}
+    q_net = model.q_net
+    assert q_net.crowd["pick"] == "touch" and not bool(q_net.crowd_ready)
+    state = q_net.state_dict()
+    for name, value in plain.q_net.state_dict().items():
+        assert th.equal(state[name], value), name
+    obs = np.random.default_rng(0).uniform(-1, 1, (4, 14)).astype(np.float32)
+    obs[:, 4:12] = 0.0
+    obs[:2, 5] = 1.0  # a box in the cell nearer the arm in the first two
+    acted, _ = model.predict(obs, deterministic=True)
+    with th.no_grad():
+        proposals = q_net.crowd_proposals(th.as_tensor(obs))
+        scores = q_net.touch_scores(th.as_tensor(obs), proposals)
+    start = np.asarray(q_net.action_start)
+    for i in range(2):
+        np.testing.assert_array_equal(acted[i] - start, proposals[i, scores[i].argmax()].numpy())
+    np.testing.assert_array_equal(
+        acted[2:], plain.predict(obs[2:][:, [0, 1, 2, 3, 12, 13]], deterministic=True)[0]
+    )
 
 
 def test_aimed_search_when_acting_leaves_training_bit_identical(tmp_path):

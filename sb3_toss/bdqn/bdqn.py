@@ -16,6 +16,7 @@ from torch.nn import functional as F
 
 from sb3_toss.bdqn.policies import (
     LOG_VAR_RANGE,
+    TOUCH_DEPTHS,
     BranchingDQNPolicy,
     BranchingQNetwork,
     MlpPolicy,
@@ -27,6 +28,9 @@ from sb3_toss.errors import UsageError
 SelfBranchingDQN = TypeVar("SelfBranchingDQN", bound="BranchingDQN")
 
 TD_TARGETS = ("mean", "independent")
+#: Adam's step size for a crowd ranker's touch head (``crowd={"touch": True}``), the one it
+#: was measured with offline
+TOUCH_LEARNING_RATE = 1e-3
 BRANCH_EXPLORATIONS = ("joint", "independent")
 _NEEDS_LANDINGS = (
     "a landing critic needs a replay buffer whose samples carry the landings "
@@ -243,6 +247,18 @@ class BranchingDQN(DQN):
             raise UsageError(
                 'crowd_training=True needs a crowd ranker: policy_kwargs={"crowd": {}}'
             )
+        # The touch head has its own optimizer: its loss must not move the critic, nor its
+        # gradients change the critic's clipping.
+        touch = getattr(self.q_net, "touch_net", None)
+        self.touch_optimizer = (
+            th.optim.Adam(touch.parameters(), lr=TOUCH_LEARNING_RATE) if touch is not None else None
+        )
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        if getattr(self, "touch_optimizer", None) is not None:
+            state_dicts = [*state_dicts, "touch_optimizer"]
+        return state_dicts, variables
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_pending"]
@@ -280,6 +296,10 @@ class BranchingDQN(DQN):
         }[self.q_net.head]
         if self.crowd_training:
             branch_loss = self._crowd_loss
+        # The touch head learns beside the critic from the open container's tosses.
+        touch_loss = None
+        if self.touch_optimizer is not None and not self.crowd_training:
+            touch_loss = self._touch_loss
         # Walking the module tree for parameters() costs ~0.1 ms, so do it once per call,
         # not once per gradient step.
         parameters = list(self.policy.parameters())
@@ -295,6 +315,10 @@ class BranchingDQN(DQN):
             loss.backward()
             th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
             self.policy.optimizer.step()
+            if touch_loss is not None and getattr(replay_data, "cell_hits", None) is not None:
+                self.touch_optimizer.zero_grad()
+                touch_loss(replay_data).backward()
+                self.touch_optimizer.step()
 
         self._n_updates += gradient_steps
         if self.crowd_training and gradient_steps > 0:
@@ -418,6 +442,21 @@ class BranchingDQN(DQN):
         indices = (data.actions.long() - self.q_net.action_start).unsqueeze(1)
         logits = self.q_net.crowd_logits(data.observations, indices).squeeze(1)
         return F.binary_cross_entropy_with_logits(logits, landings[:, -1])
+
+    def _touch_loss(self, data: Any) -> th.Tensor:
+        """Cross-entropy of the touch head against whether each toss's path reached into a
+        box standing in each of the eight cells (:data:`TOUCH_DEPTHS`), over the cells inside
+        the grid."""
+        hits = data.cell_hits
+        indices = (data.actions.long() - self.q_net.action_start).unsqueeze(1)
+        logits = self.q_net.touch_logits(data.observations, indices).squeeze(1)
+        depth = th.as_tensor(TOUCH_DEPTHS, dtype=hits.dtype).repeat_interleave(hits.shape[1] // 2)
+        inside = ~th.isnan(hits)
+        target = (th.nan_to_num(hits, nan=-1.0) > depth).to(logits.dtype)
+        weight = inside.to(logits.dtype)
+        return F.binary_cross_entropy_with_logits(
+            logits, target, weight=weight, reduction="sum"
+        ) / weight.sum().clamp(min=1.0)
 
     def _member_landing_loss(
         self, out: th.Tensor, prior: th.Tensor, landings: th.Tensor

@@ -83,13 +83,27 @@ FAST_BFLOAT16 = _fast_bfloat16()
 #: A crowd ranker's defaults: the landing critic's best ``k`` actions it ranks, its hidden
 #: layers, where the observation codes the target's neighbourhood (columns
 #: ``cells[0]:cells[1]``: Toss-v0's ``observe_neighbours`` layout, 1 where a box stands),
-#: and whether it also takes the critic's own value of the action (its logit) as an input
+#: whether it also takes the critic's own value of the action (its logit) as an input, and
+#: whether it also takes a touch head's opinion of which of the eight cells the toss would
+#: reach into (``touch``, learned from every toss in the open container)
 CROWD_DEFAULTS: dict[str, Any] = {
     "k": 32,
     "net_arch": [128, 128],
     "cells": [4, 12],
     "value": False,
+    "touch": False,
+    "pick": "ranker",
 }
+#: How a crowd ranker chooses among the critic's ``k`` best where a box stands around the
+#: target: by the ranker's logit, or by the touch head alone (``"touch"``, needs ``touch``):
+#: the critic's probability of landing in the slot times the touch head's that the toss meets
+#: none of the cells that hold a box, which needs no crowd stage
+CROWD_PICKS = ("ranker", "touch")
+#: What a touch head learns for each of the eight cells, from ``Toss-v0(cell_hits=True)``'s
+#: depths (flight, then shelf): that the box's path reached more than this far (m) into a box
+#: standing there. In flight any reach counts: a box met in the air is thrown off its course;
+#: on the shelf a graze of a centimetre is a box sliding along its neighbour into the slot.
+TOUCH_DEPTHS = (0.0, 0.01)
 
 
 def _check_crowd(
@@ -124,13 +138,22 @@ def _check_crowd(
             f"crowd cells={cells!r}: need [start, stop] columns inside the {shape} observation, "
             "the target's after them (Toss-v0 with observe_neighbours=True: [4, 12])"
         )
-    if not isinstance(spec["value"], bool):
-        raise UsageError(f"crowd value={spec['value']!r} must be true or false")
+    for key in ("value", "touch"):
+        if not isinstance(spec[key], bool):
+            raise UsageError(f"crowd {key}={spec[key]!r} must be true or false")
+    if spec["touch"] and cells[1] - cells[0] != 8:
+        raise UsageError(f"crowd touch=True needs the eight cells around the target: cells={cells}")
+    if spec["pick"] not in CROWD_PICKS:
+        raise UsageError(f"crowd pick={spec['pick']!r}: expected one of {CROWD_PICKS}")
+    if spec["pick"] == "touch" and not spec["touch"]:
+        raise UsageError("crowd pick='touch' needs the touch head: touch=True")
     return {
         "k": int(k),
         "net_arch": [int(v) for v in arch],
         "cells": [int(c) for c in cells],
         "value": spec["value"],
+        "touch": spec["touch"],
+        "pick": spec["pick"],
     }
 
 
@@ -338,7 +361,10 @@ class BranchingQNetwork(BasePolicy):
         critic's own value of it) rates most likely to land in the slot.
         Trained on tosses among boxes only (``BranchingDQN(crowd_training=True)``);
         with no box around the target, or before the ranker has been trained, the critic
-        acts alone
+        acts alone. With ``touch``, a touch head (:meth:`touch_logits`) learns beside the
+        critic, from the open container's tosses (``Toss-v0(cell_hits=True)``), which of the
+        eight cells each action's box reaches into, and the ranker also reads its opinion of
+        the cells that hold a box
     """
 
     action_space: spaces.MultiDiscrete
@@ -484,16 +510,26 @@ class BranchingQNetwork(BasePolicy):
         self.value_head = nn.Linear(last_dim, 1) if dueling else None
         # The crowd ranker: a logit of landing in the slot among the boxes the whole
         # observation shows, for an action (its bins and features).
+        touch = crowd is not None and crowd["touch"]
+        n_touch = 2 * cells  # per cell: reached in flight, reached on the shelf
         self.crowd_net = (
             nn.Sequential(
                 *create_mlp(
-                    self.features_dim + action_in + int(crowd["value"]),
+                    self.features_dim + action_in + int(crowd["value"]) + touch * (1 + n_touch),
                     1,
                     crowd["net_arch"],
                     activation_fn,
                 )
             )
             if crowd is not None
+            else None
+        )
+        # The touch head: for an action, logits that the box's path reaches into a box in
+        # each of the eight cells (TOUCH_DEPTHS), from what the critic sees. Trained on the
+        # open container's tosses, where every toss shows every cell.
+        self.touch_net = (
+            nn.Sequential(*create_mlp(torso_in, n_touch, crowd["net_arch"], activation_fn))
+            if touch
             else None
         )
         if crowd is not None:
@@ -572,7 +608,34 @@ class BranchingQNetwork(BasePolicy):
             value = self._critic(self._without_cells(full), indices).detach()
             value = value.clamp(1e-6, 1.0 - 1e-6)
             parts.append((th.log(value) - th.log1p(-value)).unsqueeze(-1))
+        if self.touch_net is not None:
+            # The touch head's opinion of the cells that hold a box, as a given too: how
+            # likely the toss is to meet none of them (log), and its logits for each.
+            start, stop = self.crowd["cells"]
+            boxes = (full[:, start:stop] > 0.5).to(full.dtype).repeat(1, 2).unsqueeze(1)
+            logits = self._touch(self._without_cells(full), code).detach()
+            clear = (F.logsigmoid(-logits) * boxes).sum(dim=-1, keepdim=True)
+            parts.extend([clear, logits * boxes])
         return self.crowd_net(th.cat(parts, dim=2)).squeeze(-1)
+
+    def _touch(self, features: th.Tensor, code: th.Tensor) -> th.Tensor:
+        """The touch head's logits (batch, k, 16) for critic features without the cells
+        (batch, f) and action codes (batch, k, a)."""
+        rows = features.unsqueeze(1).expand(-1, code.shape[1], -1)
+        return self.touch_net(th.cat([rows, code], dim=2))
+
+    def touch_logits(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
+        """
+        The touch head's logits that each action's box reaches into a box standing in each
+        of the eight cells around the target, in flight (the first eight) and on the shelf.
+
+        :param obs: Observation
+        :param indices: 0-based bins, shape ``(batch, k, n_branches)``
+        :return: Tensor of shape ``(batch, k, 16)``
+        """
+        full = super().extract_features(obs, self.features_extractor)
+        code, _ = self._action_code(indices, full.dtype)
+        return self._touch(self._without_cells(full), code)
 
     def crowded(self, obs: PyTorchObs) -> th.Tensor:
         """Whether a box stands in one of the target's neighbouring cells, shape (batch,)."""
@@ -598,13 +661,35 @@ class BranchingQNetwork(BasePolicy):
         pick = th.randint(proposals.shape[1], (proposals.shape[0],), device=proposals.device)
         return proposals[th.arange(proposals.shape[0], device=proposals.device), pick]
 
+    def touch_scores(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
+        """
+        ``crowd={"pick": "touch"}``'s score of each action: the log of the critic's
+        probability that it lands in the slot plus the touch head's log-probability that
+        its box meets none of the cells that hold a box (in flight and on the shelf).
+
+        :param obs: Observation
+        :param indices: 0-based bins, shape ``(batch, k, n_branches)``
+        :return: Tensor of shape ``(batch, k)``
+        """
+        full = super().extract_features(obs, self.features_extractor)
+        features = self._without_cells(full)
+        code, _ = self._action_code(indices, full.dtype)
+        start, stop = self.crowd["cells"]
+        boxes = (full[:, start:stop] > 0.5).to(full.dtype).repeat(1, 2).unsqueeze(1)
+        clear = (F.logsigmoid(-self._touch(features, code)) * boxes).sum(dim=-1)
+        value = self._critic(features, indices).clamp(min=1e-6)
+        return th.log(value) + clear
+
     def _crowd_pick(self, obs: PyTorchObs, best: th.Tensor, proposals: th.Tensor) -> th.Tensor:
-        """``best`` where no box is around the target, else the ranker's choice among the
-        critic's ``k`` best (``proposals``)."""
-        index = self.crowd_logits(obs, proposals).max(dim=1).indices
+        """``best`` where no box is around the target, else the choice among the critic's
+        ``k`` best (``proposals``) of the ranker or (``pick="touch"``) of the touch head."""
+        touch = self.crowd["pick"] == "touch"
+        scores = self.touch_scores(obs, proposals) if touch else self.crowd_logits(obs, proposals)
+        index = scores.max(dim=1).indices
         index = index.view(-1, 1, 1).expand(-1, 1, self.n_branches)
         chosen = proposals.gather(1, index).squeeze(1)
-        use = self.crowded(obs) & self.crowd_ready
+        # The touch head learned in the main stage, the ranker only if the crowd stage ran.
+        use = self.crowded(obs) if touch else self.crowded(obs) & self.crowd_ready
         return th.where(use.unsqueeze(1), chosen, best)
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:

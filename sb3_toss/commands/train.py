@@ -262,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
     th.set_num_threads(train_threads(config.n_envs))
 
     stages = f"{config.n_prior_episodes} prior + {config.episodes} main"
-    if config.crowd:
+    if config.n_crowd_episodes:
         stages += f" + {config.n_crowd_episodes} crowd"
     stages += " episodes"
     print(

@@ -307,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
     )
     before = n_finished(trial_counts(study))
     b = settings.base
-    crowd = f" + {b.n_crowd_episodes} crowd" if b.crowd else ""
+    crowd = f" + {b.n_crowd_episodes} crowd" if b.n_crowd_episodes else ""
     print(
         f"study '{study_name}' in {safe_url(url)}: {before} of {args.n_trials} trials finished; "
         f"each trains {b.label} for {b.n_prior_episodes} prior + {b.episodes} main{crowd} episodes "
