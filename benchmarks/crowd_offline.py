@@ -19,12 +19,16 @@ Usage::
 ``--variants`` adds rankers to compare (:data:`VARIANTS`): with the critic's value as an
 input, with it added to the ranker's logit, more gradient steps, less data, the crowd
 stage replayed toss by toss (with tosses chosen by the ranker), a ranker additive over the
-cells, and rankers that also read a touch head (``crowd={"touch": True}``). For those, every
+cells, rankers that also read a touch head (``crowd={"touch": True}``) and the touch head's
+own pick (``crowd={"pick": "touch"}``, ``touch-pick``: no ranker). For those, every
 training toss is tossed once more in an empty container, where its path says which of the
 eight cells it would have reached into (``sb3_toss.envs.clearance``); a touch head fitted to
 those labels (the main stage's kind of data: every cell from every toss) gives the ranker
-its opinion of the cells that hold a box. The tossed data are cached per model file
-(``--cache``).
+its opinion of the cells that hold a box. ``--score-models`` adds trained models' own
+choices on the same test tosses (other crowd stages of the same run: ``cut_back.py``);
+``--clean`` tosses the test tosses again in an empty container too, and prints how often a
+toss whose path there stayed clear of every box lands among the boxes, and what choosing the
+critic's best such toss gives. The tossed data are cached per model file (``--cache``).
 """
 
 import hashlib
@@ -48,6 +52,7 @@ from sb3_toss.envs.toss_env import (
     neighbourhood_code,
     observes_neighbours,
 )
+from sb3_toss.errors import UsageError
 from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
 
 TRAIN_SEED = 100  # training scenes, apart from pt-table's (7) and the 48 environments'
@@ -99,24 +104,38 @@ def collect(model, obj, scenes: int, seed: int, k: int) -> dict[str, np.ndarray]
     return {key: np.array(value) for key, value in rows.items()}
 
 
-def replay_empty(model, obj, scenes: int, seed: int, data: dict[str, np.ndarray]) -> np.ndarray:
+def replay_empty(
+    model, obj, scenes: int, seed: int, data: dict[str, np.ndarray]
+) -> dict[str, np.ndarray]:
     """Every toss of ``data`` (from :func:`collect` with the same scenes) tossed again in an
-    empty container: its :func:`~sb3_toss.envs.clearance.cell_depths`, shape (n, 16)."""
+    empty container: its :func:`~sb3_toss.envs.clearance.cell_depths` (``"hits"``, shape
+    (n, 16)) and whether it landed in the slot there (``"in_empty"``)."""
     start = np.asarray(model.q_net.action_start)
     world = World(obj, arm="hand")
     envs = list(evaluation_set(obj, scenes, seed))
-    out = []
+    hits, in_empty = [], []
     for scene, bins in zip(data["scene"], data["bins"], strict=True):
         env = envs[int(scene)]
         world.reset(None)
         path: list = []
         grasp = env.grasp_for(obj, 0)
-        execute_toss(world, env.slot, grasp, *action_to_angles(bins + start), None, path=path)
+        out = execute_toss(world, env.slot, grasp, *action_to_angles(bins + start), None, path=path)
         positions = np.array([p for p, _ in path]).reshape(-1, 3)
         quaternions = np.array([q for _, q in path]).reshape(-1, 4)
-        out.append(cell_depths(positions, quaternions, obj, world.grid, env.slot).reshape(-1))
+        hits.append(cell_depths(positions, quaternions, obj, world.grid, env.slot).reshape(-1))
+        in_empty.append(out.in_slot)
     world.close()
-    return np.array(out, dtype=np.float32)
+    return {"hits": np.array(hits, dtype=np.float32), "in_empty": np.array(in_empty)}
+
+
+def clean(data: dict[str, np.ndarray], empty: dict[str, np.ndarray]) -> np.ndarray:
+    """Tosses that landed in the slot in the empty container with a path that reached into
+    none of the cells that hold a box (in flight at all, on the shelf by more than
+    :data:`~sb3_toss.bdqn.policies.TOUCH_DEPTHS`' centimetre): a box there changed nothing."""
+    depth = np.repeat(TOUCH_DEPTHS, empty["hits"].shape[1] // 2)
+    reached = np.nan_to_num(empty["hits"], nan=-1.0) > depth
+    boxes = np.tile(data["cells"] > 0.5, 2)
+    return empty["in_empty"] & ~(reached & boxes).any(axis=1)
 
 
 def fit_touch(x: th.Tensor, hits: np.ndarray, seed: int) -> th.nn.Module:
@@ -180,6 +199,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # the main stage gives it), the ranker on all of them or on the crowd stage's share.
     "value-touch": ("+ value, touch", {"value": True, "touch": True}),
     "value-touch-6k": ("+ value, touch, 16 sc.", {"value": True, "touch": True, "share": 16 / 60}),
+    # crowd={"pick": "touch"}: no ranker, no crowd tosses.
+    "touch-pick": ("touch pick", {"touch": True, "touch_pick": True}),
 }
 
 
@@ -285,6 +306,25 @@ def stage(
     return net
 
 
+def model_scores(path: str, data: dict[str, np.ndarray]) -> np.ndarray:
+    """A trained model's own scores of the tossed actions, as it chooses among the critic's
+    best where a box stands around the slot: its crowd ranker's logit, or its touch pick's
+    score (``crowd={"pick": "touch"}``). Meaningful for a model with the same critic as the
+    one whose proposals were tossed (another crowd stage of the same run, for instance)."""
+    from sb3_toss.models import load_toss_model
+
+    q_net = load_toss_model(path).q_net
+    if getattr(q_net, "crowd", None) is None:
+        raise UsageError(f"{path}: not a model with a crowd ranker")
+    target = data["grasp_target"]
+    obs = np.concatenate([target[:, :4], data["cells"], target[:, 4:]], axis=1)
+    obs_t, bins = th.as_tensor(obs, dtype=th.float32), th.as_tensor(data["bins"])[:, None]
+    with th.no_grad():
+        if q_net.crowd.get("pick") == "touch":
+            return q_net.touch_scores(obs_t, bins)[:, 0].numpy()
+        return q_net.crowd_logits(obs_t, bins)[:, 0].numpy()
+
+
 def rates(data: dict[str, np.ndarray], score: np.ndarray) -> dict[str, float]:
     """In slot per C-pattern when each scene tosses its highest-scored action."""
     chosen: dict[str, list[bool]] = {}
@@ -314,6 +354,18 @@ def main() -> None:
     parser.add_argument(
         "--variants", nargs="+", default=["cells", "no-cells"], choices=list(VARIANTS)
     )
+    parser.add_argument(
+        "--clean",
+        action="store_true",
+        help="also toss the test set in an empty container: what a clean path is worth",
+    )
+    parser.add_argument(
+        "--score-models",
+        nargs="+",
+        default=[],
+        metavar="ZIP",
+        help="trained models with the same critic: their own choices on the test tosses",
+    )
     args = parser.parse_args()
     if min(args.train_scenes, args.test_scenes, args.k, args.seeds) < 1:
         parser.error("--train-scenes, --test-scenes, --k and --seeds must be at least 1")
@@ -342,33 +394,39 @@ def main() -> None:
             np.savez(path, **sets[name])
     train, test = sets["train"], sets["test"]
     touch_heads: list[th.nn.Module] = []
-    if any(VARIANTS[name][1].get("touch") for name in args.variants):
-        seed = TRAIN_SEED + args.seed
-        path = (
-            Path(args.cache)
-            / f"{obj.name}_{model_key}_empty_{args.train_scenes}_{seed}_{args.k}.npy"
-            if args.cache
-            else None
-        )
-        if path is not None and path.exists():
-            hits = np.load(path)
-        else:
-            hits = replay_empty(model, obj, args.train_scenes, seed, train)
+    empty: dict[str, dict[str, np.ndarray]] = {}
+    if args.clean or any(VARIANTS[name][1].get("touch") for name in args.variants):
+        # The tosses again in an empty container: the touch head's labels (every cell from
+        # every toss, as the main stage gives them) and what a clean path is worth.
+        for name, data, scenes, seed in (
+            ("train", train, args.train_scenes, TRAIN_SEED + args.seed),
+            ("test", test, args.test_scenes, PT_TABLE_SEED + args.seed),
+        ):
+            if name == "test" and not args.clean:
+                continue
+            path = (
+                Path(args.cache)
+                / f"{obj.name}_{model_key}_{name}-empty_{scenes}_{seed}_{args.k}.npz"
+                if args.cache
+                else None
+            )
+            if path is not None and path.exists():
+                empty[name] = dict(np.load(path))
+                continue
+            empty[name] = replay_empty(model, obj, scenes, seed, data)
             if path is not None:
-                np.save(path, hits)
+                np.savez(path, **empty[name])
         x_touch = inputs(train, cells=False)
-        touch_heads = [fit_touch(x_touch, hits, 100 + s) for s in range(args.seeds)]
-    print(
-        f"{len(train['in_slot'])} training tosses ({train['in_slot'].mean():.0%} in slot), "
-        f"{len(test['in_slot'])} test tosses, K = {args.k}"
-    )
+        touch_heads = [
+            fit_touch(x_touch, empty["train"]["hits"], 100 + s) for s in range(args.seeds)
+        ]
     columns = {
         "greedy": [rates(test, -test["rank"].astype(float))],
         "oracle (best of K)": [rates(test, test["in_slot"].astype(float))],
     }
     for name in args.variants:
         spec = {"cells": True, "value": False, "fused": False, "steps": 1, "share": 1.0}
-        spec.update(pick=args.k, stage=None, per_cell=False, touch=False)
+        spec.update(pick=args.k, stage=None, per_cell=False, touch=False, touch_pick=False)
         label, changes = VARIANTS[name]
         spec.update(changes)
         data = subset(train, spec["share"]) if spec["share"] < 1 else train
@@ -377,6 +435,12 @@ def main() -> None:
         y = th.as_tensor(data["in_slot"], dtype=th.float32)
         x_all = x
         for seed in range(args.seeds):
+            if spec["touch_pick"]:
+                # No ranker: the critic's probability times the touch head's of meeting no box.
+                clear = touch_inputs(touch_heads[seed], inputs(test, cells=False), test["cells"])
+                score = np.log(np.clip(test["value"], 1e-6, None)) + clear[:, 0].numpy()
+                columns.setdefault(label, []).append(rates(test, score))
+                continue
             if spec["touch"]:
                 head = touch_heads[seed]
                 x = th.cat([x_all, touch_inputs(head, inputs(data, cells=False), data["cells"])], 1)
@@ -394,6 +458,20 @@ def main() -> None:
                 score = score + _logit(test["value"])
             score = np.where(test["rank"] < spec["pick"], score, -np.inf)
             columns.setdefault(label, []).append(rates(test, score))
+    if args.clean:
+        ok = clean(test, empty["test"])
+        print(
+            f"clean tosses {ok.mean():.1%} of the test tosses, in slot among the boxes "
+            f"{test['in_slot'][ok].mean():.1%} of them ({test['in_slot'][~ok].mean():.1%} "
+            "of the others)"
+        )
+        columns["critic's best clean"] = [rates(test, ok * 1000.0 - test["rank"])]
+    for path in args.score_models:
+        try:
+            name = str(Path(path).parent if Path(path).name == "model.zip" else Path(path))
+            columns[name[-24:]] = [rates(test, model_scores(path, test))]
+        except UsageError as exc:
+            parser.error(str(exc))
     paper = paper_table()
     measured = [p for p in ALL_CPATTERNS if paper[p] is not None]
     print(f"{'C-pattern':10s}" + "".join(f"{c:>24s}" for c in columns))

@@ -2,7 +2,8 @@
 Cut a finished ``sb3-toss train`` run back to its crowd stage's start, optionally with
 another crowd ranker (``--crowd-value``, ``--crowd-touch``) or another seed for the crowd
 stage (``--seed``: its tosses and its ranker's first weights), so that ``sb3-toss train
---resume`` redoes only the crowd stage.
+--resume`` redoes only the crowd stage. ``--crowd-pick touch`` (a run with a touch head)
+writes the finished model that chooses by its touch head instead, with no crowd stage.
 
 The crowd stage never changes the critic or its optimizer state, so both come from the
 finished model; the ranker's weights are those the run's own seeded main-stage build
@@ -15,6 +16,7 @@ Usage::
 
     python benchmarks/cut_back.py report/seed0/runs/O1 runs/O1-cut --crowd-value 1
     sb3-toss train --resume runs/O1-cut
+    python benchmarks/cut_back.py runs/O1-touch runs/O1-pick --crowd-pick touch
 
 A touch head (``--crowd-touch 1``) learns in the main stage, so a run whose main stage had
 none cannot be cut back to one.
@@ -39,6 +41,7 @@ def cut_back(
     crowd_value: bool,
     crowd_touch: bool | None = None,
     seed: int | None = None,
+    crowd_pick: str | None = None,
 ) -> int:
     """Write the cut-back run into ``dst``; return the log's rows kept. ``None``: the run's
     own setting."""
@@ -53,7 +56,10 @@ def cut_back(
         crowd_value=crowd_value,
         crowd_touch=config.crowd_touch if crowd_touch is None else crowd_touch,
         seed=config.seed if seed is None else seed,
+        crowd_pick=config.crowd_pick if crowd_pick is None else crowd_pick,
     )
+    if config.crowd_pick == "touch" and config.crowd_episodes:
+        config = replace(config, crowd_episodes=None)  # the touch pick has no crowd stage
     if not config.crowd:
         raise UsageError(f"{src}: the run has no crowd stage")
     env = DummyVecEnv([lambda: _toss_env(**env_kwargs(config, "main"))])
@@ -83,8 +89,10 @@ def cut_back(
     kept = [line for line in lines if not line.startswith(b"crowd,")]
     (dst / "rewards.csv").write_bytes(b"".join(kept))
     (dst / "checkpoint").mkdir()
-    progress = {"stage": "crowd", "timesteps": 0, "finished": False, "model": None,
-                "replay_buffer": None, "log_bytes": sum(map(len, kept))}  # fmt: skip
+    # Without a crowd stage the run is finished as it stands.
+    finished = config.n_crowd_episodes == 0
+    progress = {"stage": "main" if finished else "crowd", "timesteps": 0, "finished": finished,
+                "model": None, "replay_buffer": None, "log_bytes": sum(map(len, kept))}  # fmt: skip
     (dst / "checkpoint" / "state.json").write_text(json.dumps(progress))
     return len(kept) - 1
 
@@ -96,18 +104,22 @@ def main() -> None:
     parser.add_argument("--crowd-value", type=int, choices=[0, 1], default=1)
     parser.add_argument("--crowd-touch", type=int, choices=[0, 1], help="default: the run's")
     parser.add_argument("--seed", type=int, help="the crowd stage's seed (default: the run's)")
+    parser.add_argument("--crowd-pick", choices=["ranker", "touch"], help="default: the run's")
     args = parser.parse_args()
     src, dst = Path(args.run), Path(args.out)
     if dst.exists():
         parser.error(f"{dst}: exists")
     try:
         touch = None if args.crowd_touch is None else bool(args.crowd_touch)
-        rows = cut_back(src, dst, bool(args.crowd_value), touch, args.seed)
+        rows = cut_back(src, dst, bool(args.crowd_value), touch, args.seed, args.crowd_pick)
     except UsageError as exc:
         parser.error(str(exc))
-    print(
-        f"{dst}: {rows} tosses of the prior and main stages; resume with sb3-toss train --resume {dst}"
+    resume = (
+        "finished"
+        if Progress.load(dst / "checkpoint" / "state.json").finished
+        else (f"resume with sb3-toss train --resume {dst}")
     )
+    print(f"{dst}: {rows} tosses of the prior and main stages; {resume}")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,10 @@ wall-clock rate is printed beside.
 
 Usage::
 
-    python benchmarks/env_throughput.py --tosses 300 --object O1 --seed 0
+    python benchmarks/env_throughput.py --tosses 300 --object O1 --seed 0 [--cell-hits]
+
+``--cell-hits`` also times the fast toss with ``Toss-v0(cell_hits=True)``, which measures the
+box's path against boxes in the eight cells around the slot for the touch head.
 """
 
 import argparse
@@ -51,10 +54,11 @@ def pin_to_one_core() -> str:
 
 
 def env_run(
-    object_name: str, tosses: int, warmup: int, seed: int, arm: str = "hand"
+    object_name: str, tosses: int, warmup: int, seed: int, arm: str = "hand", **kwargs
 ) -> dict[str, float]:
-    """Time ``tosses`` random tosses after ``warmup`` untimed ones."""
-    env = gym.make("sb3_toss/Toss-v0", object_name=object_name, arm=arm)
+    """Time ``tosses`` random tosses after ``warmup`` untimed ones (``kwargs``: more of
+    ``Toss-v0``'s arguments)."""
+    env = gym.make("sb3_toss/Toss-v0", object_name=object_name, arm=arm, **kwargs)
     try:
         dt = env.unwrapped.world.sim.timestep
         env.reset(seed=seed)
@@ -134,6 +138,11 @@ def main() -> None:
     parser.add_argument("--object", default="O1", help="O1-O3 or U1-U3 (default O1)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--pin", action="store_true", help="pin the process to one core")
+    parser.add_argument(
+        "--cell-hits",
+        action="store_true",
+        help="also time the fast toss with Toss-v0(cell_hits=True) (the touch head's labels)",
+    )
     args = parser.parse_args()
     if args.tosses < 1:
         parser.error(f"--tosses {args.tosses}: must be at least 1")
@@ -161,7 +170,10 @@ def main() -> None:
         f"{'run':<22} {'tosses/s':>9} {'steps/s':>9} {'us/step':>8} {'CPU s':>7} "
         f"{'wall s':>7} {'wall tosses/s':>13}"
     )
-    rows = (("Toss-v0 arm=hand", env), ("Toss-v0 arm=full", full), ("bare box (floor)", floor))
+    rows = [("Toss-v0 arm=hand", env), ("Toss-v0 arm=full", full), ("bare box (floor)", floor)]
+    if args.cell_hits:
+        hits = env_run(args.object, args.tosses, args.warmup, args.seed, cell_hits=True)
+        rows.insert(1, ("hand, cell_hits=True", hits))
     for name, r in rows:
         print(
             f"{name:<22} {r['tosses_per_s']:9.1f} {r['steps_per_s']:9.0f} "
@@ -175,6 +187,12 @@ def main() -> None:
         f"ratio hand / floor: {ratio:.3f} (the fast toss runs at {ratio:.1%} of the bare-physics rate)"
     )
     print(f"speed-up hand / full: {speedup:.2f}x")
+    if args.cell_hits:
+        extra = 1e3 * (1 / hits["tosses_per_s"] - 1 / env["tosses_per_s"])
+        print(
+            f"cell_hits: {extra:.2f} ms more per toss, "
+            f"{env['tosses_per_s'] / hits['tosses_per_s'] - 1:.1%} more time"
+        )
     verdict = "meets" if env["tosses_per_s"] >= GOAL_TOSSES_PER_S else "misses"
     print(f"goal >= {GOAL_TOSSES_PER_S:.0f} tosses/s (CPU): {verdict} ({env['tosses_per_s']:.1f})")
     verdict = "meets" if speedup >= GOAL_SPEEDUP else "misses"
