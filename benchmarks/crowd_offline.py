@@ -53,6 +53,7 @@ from sb3_toss.envs.toss_env import (
     observes_neighbours,
 )
 from sb3_toss.errors import UsageError
+from sb3_toss.models import load_toss_model
 from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
 
 TRAIN_SEED = 100  # training scenes, apart from pt-table's (7) and the 48 environments'
@@ -306,16 +307,12 @@ def stage(
     return net
 
 
-def model_scores(path: str, data: dict[str, np.ndarray]) -> np.ndarray:
+def model_scores(model, data: dict[str, np.ndarray]) -> np.ndarray:
     """A trained model's own scores of the tossed actions, as it chooses among the critic's
     best where a box stands around the slot: its crowd ranker's logit, or its touch pick's
     score (``crowd={"pick": "touch"}``). Meaningful for a model with the same critic as the
     one whose proposals were tossed (another crowd stage of the same run, for instance)."""
-    from sb3_toss.models import load_toss_model
-
-    q_net = load_toss_model(path).q_net
-    if getattr(q_net, "crowd", None) is None:
-        raise UsageError(f"{path}: not a model with a crowd ranker")
+    q_net = model.q_net
     target = data["grasp_target"]
     obs = np.concatenate([target[:, :4], data["cells"], target[:, 4:]], axis=1)
     obs_t, bins = th.as_tensor(obs, dtype=th.float32), th.as_tensor(data["bins"])[:, None]
@@ -370,6 +367,14 @@ def main() -> None:
     if min(args.train_scenes, args.test_scenes, args.k, args.seeds) < 1:
         parser.error("--train-scenes, --test-scenes, --k and --seeds must be at least 1")
     _, obj, model = scene_inputs(parser, args)
+    scored = {}
+    for path in args.score_models:  # bad ones fail here, before anything is tossed
+        try:
+            scored[path] = load_toss_model(path)
+        except UsageError as exc:
+            parser.error(str(exc))
+        if getattr(scored[path].q_net, "crowd", None) is None:
+            parser.error(f"{path}: not a model with a crowd ranker")
     if getattr(model.q_net, "landing", None) is None or model.observation_space.shape == (4,):
         parser.error(f"{args.model}: not a target-conditioned landing critic")
     th.set_num_threads(1)
@@ -466,12 +471,9 @@ def main() -> None:
             "of the others)"
         )
         columns["critic's best clean"] = [rates(test, ok * 1000.0 - test["rank"])]
-    for path in args.score_models:
-        try:
-            name = str(Path(path).parent if Path(path).name == "model.zip" else Path(path))
-            columns[name[-24:]] = [rates(test, model_scores(path, test))]
-        except UsageError as exc:
-            parser.error(str(exc))
+    for path, scoring in scored.items():
+        name = str(Path(path).parent if Path(path).name == "model.zip" else Path(path))
+        columns[name[-24:]] = [rates(test, model_scores(scoring, test))]
     paper = paper_table()
     measured = [p for p in ALL_CPATTERNS if paper[p] is not None]
     print(f"{'C-pattern':10s}" + "".join(f"{c:>24s}" for c in columns))

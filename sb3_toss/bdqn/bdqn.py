@@ -28,10 +28,10 @@ from sb3_toss.errors import UsageError
 SelfBranchingDQN = TypeVar("SelfBranchingDQN", bound="BranchingDQN")
 
 TD_TARGETS = ("mean", "independent")
+BRANCH_EXPLORATIONS = ("joint", "independent")
 #: Adam's step size for a crowd ranker's touch head (``crowd={"touch": True}``), the one it
 #: was measured with offline
 TOUCH_LEARNING_RATE = 1e-3
-BRANCH_EXPLORATIONS = ("joint", "independent")
 _NEEDS_LANDINGS = (
     "a landing critic needs a replay buffer whose samples carry the landings "
     "(replay_buffer_class=sb3_toss.envs.landing.LandingReplayBuffer)"

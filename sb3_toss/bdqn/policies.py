@@ -611,9 +611,8 @@ class BranchingQNetwork(BasePolicy):
         if self.touch_net is not None:
             # The touch head's opinion of the cells that hold a box, as a given too: how
             # likely the toss is to meet none of them (log), and its logits for each.
-            start, stop = self.crowd["cells"]
-            boxes = (full[:, start:stop] > 0.5).to(full.dtype).repeat(1, 2).unsqueeze(1)
-            logits = self._touch(self._without_cells(full), code).detach()
+            logits, boxes = self._boxed_touch(full, code)
+            logits = logits.detach()
             clear = (F.logsigmoid(-logits) * boxes).sum(dim=-1, keepdim=True)
             parts.extend([clear, logits * boxes])
         return self.crowd_net(th.cat(parts, dim=2)).squeeze(-1)
@@ -623,6 +622,14 @@ class BranchingQNetwork(BasePolicy):
         (batch, f) and action codes (batch, k, a)."""
         rows = features.unsqueeze(1).expand(-1, code.shape[1], -1)
         return self.touch_net(th.cat([rows, code], dim=2))
+
+    def _boxed_touch(self, full: th.Tensor, code: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The touch head's logits for the whole observation's features (batch, f) and action
+        codes (batch, k, a), and which of their 16 columns are cells that hold a box (1/0,
+        shape (batch, 1, 16))."""
+        start, stop = self.crowd["cells"]
+        boxes = (full[:, start:stop] > 0.5).to(full.dtype).repeat(1, 2).unsqueeze(1)
+        return self._touch(self._without_cells(full), code), boxes
 
     def touch_logits(self, obs: PyTorchObs, indices: th.Tensor) -> th.Tensor:
         """
@@ -672,12 +679,10 @@ class BranchingQNetwork(BasePolicy):
         :return: Tensor of shape ``(batch, k)``
         """
         full = super().extract_features(obs, self.features_extractor)
-        features = self._without_cells(full)
         code, _ = self._action_code(indices, full.dtype)
-        start, stop = self.crowd["cells"]
-        boxes = (full[:, start:stop] > 0.5).to(full.dtype).repeat(1, 2).unsqueeze(1)
-        clear = (F.logsigmoid(-self._touch(features, code)) * boxes).sum(dim=-1)
-        value = self._critic(features, indices).clamp(min=1e-6)
+        logits, boxes = self._boxed_touch(full, code)
+        clear = (F.logsigmoid(-logits) * boxes).sum(dim=-1)
+        value = self._critic(self._without_cells(full), indices).clamp(min=1e-6)
         return th.log(value) + clear
 
     def _crowd_pick(self, obs: PyTorchObs, best: th.Tensor, proposals: th.Tensor) -> th.Tensor:
