@@ -42,7 +42,7 @@ from stable_baselines3.common.torch_layers import create_mlp
 from sb3_toss.bdqn.policies import TOUCH_DEPTHS
 from sb3_toss.commands.pt_table import PT_TABLE_SEED
 from sb3_toss.envs.arrangement import evaluation_set
-from sb3_toss.envs.clearance import cell_depths
+from sb3_toss.envs.clearance import path_depths
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import (
@@ -109,7 +109,7 @@ def replay_empty(
     model, obj, scenes: int, seed: int, data: dict[str, np.ndarray]
 ) -> dict[str, np.ndarray]:
     """Every toss of ``data`` (from :func:`collect` with the same scenes) tossed again in an
-    empty container: its :func:`~sb3_toss.envs.clearance.cell_depths` (``"hits"``, shape
+    empty container: its :func:`~sb3_toss.envs.clearance.path_depths` (``"hits"``, shape
     (n, 16)) and whether it landed in the slot there (``"in_empty"``)."""
     start = np.asarray(model.q_net.action_start)
     world = World(obj, arm="hand")
@@ -121,9 +121,7 @@ def replay_empty(
         path: list = []
         grasp = env.grasp_for(obj, 0)
         out = execute_toss(world, env.slot, grasp, *action_to_angles(bins + start), None, path=path)
-        positions = np.array([p for p, _ in path]).reshape(-1, 3)
-        quaternions = np.array([q for _, q in path]).reshape(-1, 4)
-        hits.append(cell_depths(positions, quaternions, obj, world.grid, env.slot).reshape(-1))
+        hits.append(path_depths(path, obj, world.grid, env.slot))
         in_empty.append(out.in_slot)
     world.close()
     return {"hits": np.array(hits, dtype=np.float32), "in_empty": np.array(in_empty)}

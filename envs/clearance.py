@@ -3,7 +3,7 @@ the eight cells around its target.
 
 A toss in an empty container also says what it would have done among boxes: wherever its
 path stays clear of a cell, a box standing there would not have changed it. For each of the
-target's eight cells (:data:`~sb3_toss.envs.toss_env.NEIGHBOURHOOD`) :func:`cell_depths`
+target's eight cells (:data:`CELLS`, the observation's neighbourhood) :func:`cell_depths`
 gives how deep the tossed box's path reaches into a box standing upright at the cell's
 centre, once in flight and once on the shelf. These are ``Toss-v0``'s ``info["cell_hits"]``,
 from which the crowd ranker's touch head learns (``crowd={"touch": True}``). A path measured
@@ -18,8 +18,8 @@ from sb3_toss.objects import BoxObject
 
 from .scene import SHELF_HEIGHT, Grid
 
-#: The eight cells around the target, as (row, column) offsets; the same order as the
-#: observation's neighbourhood (``sb3_toss.envs.toss_env.NEIGHBOURHOOD``, checked by the tests)
+#: The eight cells around the target, as (row, column) offsets, in the order of the
+#: observation's neighbourhood (``sb3_toss.envs.toss_env.NEIGHBOURHOOD`` is this)
 CELLS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 #: A box whose lowest point is this far above the shelf or less is on the shelf (sliding,
 #: tipping, bouncing low) rather than in flight
@@ -32,7 +32,8 @@ OUTSIDE = float("nan")
 
 
 def rotations(quaternions: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) of quaternions (n, 4) in PyBullet's (x, y, z, w) order."""
+    """Rotation matrices (n, 3, 3) of quaternions (n, 4) in PyBullet's (x, y, z, w) order:
+    ``Sim.rotation`` for all of a path at once (one call per pose took 3.5 times as long)."""
     x, y, z, w = np.moveaxis(np.asarray(quaternions, dtype=float), -1, 0)
     return np.stack(
         [
@@ -106,3 +107,13 @@ def cell_depths(
         if poses.any():
             out[row, cells] = depth[poses].max(axis=0)
     return out
+
+
+def path_depths(
+    path: list[tuple[tuple, tuple]], obj: BoxObject, grid: Grid, slot: tuple[int, int]
+) -> np.ndarray:
+    """:func:`cell_depths` of a path as ``execute_toss(path=...)`` records it ((position,
+    quaternion) pairs), flattened to 16 float32 values (flight, then shelf)."""
+    positions = np.array([p for p, _ in path]).reshape(-1, 3)
+    quaternions = np.array([q for _, q in path]).reshape(-1, 4)
+    return cell_depths(positions, quaternions, obj, grid, slot).reshape(-1).astype(np.float32)

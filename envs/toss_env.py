@@ -15,7 +15,7 @@ from sb3_toss.objects import BoxObject, custom_object, get_object
 from sb3_toss.patterns import ALL_CPATTERNS, CPattern, classify_slot, parse_cpattern, side_kinds
 from sb3_toss.reward import RewardConfig, reward_terms
 
-from .clearance import cell_depths
+from .clearance import CELLS, path_depths
 from .relabel import TossRelabeller
 from .robot import GraspState, plane_distance
 from .scene import ARM_BASE_XY, Grid, World
@@ -35,8 +35,9 @@ ACTION_RANGES_DEG = (
 )
 PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slot
 #: The eight cells around the target (rows, columns from it) that ``observe_neighbours``
-#: codes, in this order: 1 a box, 0 empty, -1 beyond the container's walls
-NEIGHBOURHOOD = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+#: codes, in this order: 1 a box, 0 empty, -1 beyond the container's walls; ``cell_hits``
+#: measures the same cells in the same order
+NEIGHBOURHOOD = CELLS
 #: The observation's shapes: the paper's state, the target-conditioned one, and that with the
 #: neighbourhood (``observe_neighbours``)
 OBS_SHAPES = {"paper": (4,), "target": (6,), "neighbours": (6 + len(NEIGHBOURHOOD),)}
@@ -168,8 +169,8 @@ class TossEnv(gym.Env):
     :param arm: ``"hand"`` (default, the fast toss: the gripper alone moved along the arm's
         kinematics) or ``"full"`` (the articulated arm under joint motors); see
         :class:`~sb3_toss.envs.scene.World`
-    :param cell_hits: ``info["cell_hits"]`` (16 values, :func:`~sb3_toss.envs.clearance.cell_depths`
-        flattened): how deep the box's path reached into a box standing in each of the
+    :param cell_hits: ``info["cell_hits"]`` (16 values,
+        :func:`~sb3_toss.envs.clearance.path_depths`): how deep the box's path reached into a box standing in each of the
         eight cells around the slot, in flight then on the shelf, NaN outside the grid
         (about a tenth more time per toss)
     """
@@ -382,17 +383,11 @@ class TossEnv(gym.Env):
         )
         if path is not None:
             # What the crowd ranker's touch head learns (sb3_toss.envs.clearance).
-            info["cell_hits"] = self._cell_hits(path)
+            info["cell_hits"] = path_depths(path, self.obj, self.world.grid, self._slot)
         self._steps += 1
         self._draw_grasp()
         truncated = self._steps >= self.episode_length
         return self._obs(), reward, False, truncated, info
-
-    def _cell_hits(self, path: list[tuple[tuple, tuple]]) -> np.ndarray:
-        positions = np.array([p for p, _ in path]).reshape(-1, 3)
-        quaternions = np.array([q for _, q in path]).reshape(-1, 4)
-        depths = cell_depths(positions, quaternions, self.obj, self.world.grid, self._slot)
-        return depths.reshape(-1).astype(np.float32)
 
     def render(self) -> np.ndarray | list[np.ndarray] | None:
         if self.render_mode == "rgb_array":
