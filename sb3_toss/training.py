@@ -421,6 +421,9 @@ class TrainConfig:
                 f"batch_size={self.batch_size} must be at most buffer_size={self.buffer_size} "
                 f"and {MAX_BATCH_SIZE}"
             )
+        # A seed is NumPy's and Gymnasium's: 0 to 2**32 - 1.
+        if not 0 <= self.seed < 2**32:
+            raise UsageError(f"seed={self.seed!r} must be 0 to 2**32 - 1")
         for name in ("learning_starts", "target_update_interval", "checkpoint_every"):
             if getattr(self, name) < 0:
                 raise UsageError(f"{name}={getattr(self, name)!r} must be 0 or more")

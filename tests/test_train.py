@@ -89,6 +89,7 @@ def test_config_round_trip(tmp_path):
         ({"crowd_k": "all"}, "crowd_k='all' must be an integer"),
         ({"crowd_value": "yes"}, "crowd_value='yes' must be true or false"),
         ({"crowd_touch": 1}, "crowd_touch=1 must be true or false"),
+        ({"seed": -1}, "seed=-1 must be 0 to 2\\*\\*32 - 1"),
         ({"crowd_pick": "best"}, "crowd_pick='best': expected one of"),
         ({"crowd_pick": "touch"}, "crowd_pick='touch' needs the touch head"),
         ({"train_while_stepping": 1}, "train_while_stepping=1 must be true or false"),
