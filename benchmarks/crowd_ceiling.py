@@ -61,7 +61,7 @@ def repeat(model, obj, data: dict[str, np.ndarray], scenes: int, seed: int) -> d
                     position[:2] += rng.uniform(-BOX_SHIFT, BOX_SHIFT, 2)
                     turn = world.sim.quaternion((0.0, 0.0, rng.uniform(-BOX_TURN, BOX_TURN)))
                     world.sim.set_pose(body, position, turn)
-                    world.sim.sleep(body)
+                    world.sim.keep_awake(body)
             elif kind == "grasp moved":
                 dx, dz = rng.uniform(-GRASP_SHIFT, GRASP_SHIFT, 2)
                 grasp = GraspState(

@@ -191,6 +191,14 @@ class World:
         self._dynamic: set[int] = {self.held_box}
         for b in [*self.slot_boxes, self.flyer]:
             s.set_mass(b, 0.0)
+        rigid = [*self.slot_boxes, self.flyer]
+        self._park_above = {
+            b: np.add(
+                self.park_position(self.pool.index(b) if b in self.pool else n_slots + 1),
+                (0.0, 0.0, 1.0),
+            )
+            for b in rigid
+        }
         self._state = s.save_state()
 
     def park_position(self, i: int) -> tuple[float, float, float]:
@@ -207,6 +215,10 @@ class World:
         :param occupancy: rows x cols bool grid; None = empty container
         :return: slot -> body id of the box placed there
         """
+        # Bodies that moved since the last reset forget it in free space, high above their
+        # parking spots, before the restore puts them back.
+        moved = self._dynamic - {self.held_box}
+        self.sim.forget_motion({b: self._park_above[b] for b in moved})
         self.sim.restore_state(self._state)
         occ = (
             np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
@@ -247,10 +259,16 @@ class World:
         self._dynamic = set(bodies)
 
     def put_in_slot(self, body: int, row: int, col: int) -> None:
-        """Set a box resting upright at a slot's centre, asleep until something hits it."""
+        """Set a box resting upright at a slot's centre, awake.
+
+        It never sleeps: Bullet wakes a sleeping box when a broadphase pair joins it to a
+        moving body's island, and which pairs exist depends on earlier tosses, so a toss
+        among sleeping boxes depended on the tosses before it. Awake, a box costs solver
+        time while it rests (tosses among boxes run about a quarter slower).
+        """
         x, y = self.grid.slot_center(row, col)
         self.sim.set_pose(body, (x, y, SHELF_HEIGHT + self.obj.height / 2))
-        self.sim.sleep(body)
+        self.sim.keep_awake(body)
 
     def close(self) -> None:
         self.sim.close()

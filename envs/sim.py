@@ -58,6 +58,10 @@ class _Client(BulletClient):
         return attribute
 
 
+#: a solver batch size no world reaches: every island is solved in one batch
+ONE_BATCH = 1 << 20
+
+
 class Sim:
     """One headless PyBullet physics client (DIRECT) and the calls the simulator needs.
 
@@ -77,8 +81,17 @@ class Sim:
         self.p.setTimeStep(timestep)
         self.p.setGravity(0.0, 0.0, gravity)
         # Deterministic pair order makes a replay after restoreState exact; 10 solver
-        # iterations (default 50) hold resting boxes and cut the step cost by a third.
-        self.p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=10)
+        # iterations (default 50) hold resting boxes and cut the step cost by a third. The
+        # solver takes every island in one batch and always runs all 10 iterations: which
+        # islands share a batch depends on broadphase pairs left over from earlier tosses,
+        # and both the batches and the early exit (it judges a whole batch's residual) made
+        # a toss among boxes depend on the tosses before it.
+        self.p.setPhysicsEngineParameter(
+            deterministicOverlappingPairs=1,
+            numSolverIterations=10,
+            solverResidualThreshold=0.0,
+            minimumSolverIslandSize=ONE_BATCH,
+        )
         self.time = 0.0
         #: called after every physics step when set (recording frames, checking bodies)
         self.on_step: Callable[[], None] | None = None
@@ -100,6 +113,22 @@ class Sim:
     def restore_state(self, state_id: int) -> None:
         """Return every body to a snapshot taken by :meth:`save_state`."""
         self.p.restoreState(stateId=state_id)
+
+    def forget_motion(self, poses: dict[int, Sequence[float]]) -> None:
+        """Give rigid bodies the hidden state of new ones, upright and at rest at ``poses``.
+
+        Bullet keeps per body a world-frame inertia, updated only when the body is
+        integrated, and the pose of its last step, which widens its broadphase box; a saved
+        state restores neither, so both would carry over from one toss to the next. One
+        step of the bodies alone in free space resets both; the caller restores its state
+        afterwards, so the step costs nothing else (no callbacks, no time).
+        """
+        if not poses:
+            return
+        for body, position in poses.items():
+            self.set_pose(body, position)
+            self.wake(body)
+        self.p.stepSimulation()
 
     def step(self, n: int = 1) -> None:
         """Advance the physics ``n`` steps."""
@@ -201,9 +230,9 @@ class Sim:
         """Change a body's mass; 0 makes it static (PyBullet then skips it in the solver)."""
         self.p.changeDynamics(body, -1, mass=float(mass))
 
-    def sleep(self, body: int) -> None:
-        """Put a resting body to sleep; any contact wakes it (saves solver time)."""
-        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_SLEEP)
+    def keep_awake(self, body: int) -> None:
+        """Never let a body sleep (until :meth:`wake` lets it again)."""
+        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING)
 
     def wake(self, body: int) -> None:
         self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
