@@ -191,14 +191,10 @@ class World:
         self._dynamic: set[int] = {self.held_box}
         for b in [*self.slot_boxes, self.flyer]:
             s.set_mass(b, 0.0)
-        rigid = [*self.slot_boxes, self.flyer]
-        self._park_above = {
-            b: np.add(
-                self.park_position(self.pool.index(b) if b in self.pool else n_slots + 1),
-                (0.0, 0.0, 1.0),
-            )
-            for b in rigid
-        }
+        # Where reset() lifts a body that moved, for Sim.forget_motion.
+        parked = {b: self.park_position(i) for i, b in enumerate(self.slot_boxes)}
+        parked[self.flyer] = self.park_position(n_slots + 1)
+        self._park_above = {b: np.add(p, (0.0, 0.0, 1.0)) for b, p in parked.items()}
         self._state = s.save_state()
 
     def park_position(self, i: int) -> tuple[float, float, float]:
@@ -215,8 +211,8 @@ class World:
         :param occupancy: rows x cols bool grid; None = empty container
         :return: slot -> body id of the box placed there
         """
-        # Bodies that moved since the last reset forget it in free space, high above their
-        # parking spots, before the restore puts them back.
+        # The rigid bodies that moved since the last reset forget it, then the restore puts
+        # them back (the box in the hand is a multibody: it keeps no such state).
         moved = self._dynamic - {self.held_box}
         self.sim.forget_motion({b: self._park_above[b] for b in moved})
         self.sim.restore_state(self._state)

@@ -1,8 +1,9 @@
 """A toss or a placement among boxes ends the same whatever the world did before it."""
 
 import numpy as np
+import pytest
 
-from sb3_toss.envs.arrangement import evaluation_set
+from sb3_toss.envs.arrangement import Simulator, WorkerSpec, evaluation_set, run_tasks
 from sb3_toss.envs.place import execute_place
 from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
@@ -59,3 +60,15 @@ def test_a_placement_among_boxes_does_not_depend_on_what_came_before():
     _toss(world, other, np.asarray(ACTION_NVEC) // 2)
     np.testing.assert_array_equal(place(world, env), fresh)
     world.close()
+
+
+@pytest.mark.slow
+def test_two_worker_processes_give_what_one_gives():
+    # Eight tasks make two chunks of four: the second worker starts in a new world on the
+    # task that one process reaches after four others.
+    tasks = [("O1", env, "PP", 0) for env in evaluation_set(OBJ, per_pattern=1, seed=3)[-8:]]
+    sim = Simulator(OBJ, None)
+    here = run_tasks(tasks, {"O1": sim}, n_jobs=1)
+    sim.close()
+    split = run_tasks(tasks, spec=WorkerSpec({}), n_jobs=2)
+    assert [o.as_info() for o in split] == [o.as_info() for o in here]
