@@ -7,9 +7,10 @@ Two measurements behind the README's "What falls short":
   tossed once in each of pt-table's scenes) are tossed again: as they were, with every box
   around the slot displaced by up to 2 mm and turned by up to 1 degree, and with the grasp
   moved by up to 1 mm. If a toss that landed among the boxes lands again, the best of the K
-  (``crowd_offline.py``'s oracle) is a target a chooser could learn, not luck; the action
-  that landed most often in the repeats, scored by the first toss, says what a chooser that
-  knew which actions land would reach.
+  (``crowd_offline.py``'s oracle) is a target a chooser could learn, not luck. A toss
+  tossed again as it was must end the same (the simulator keeps no history); the action
+  that landed most often in the two perturbed repeats, scored by the first toss, says what
+  a chooser that knew which actions land would reach.
 - ``--touch-pick``: a touch-pick model (``crowd={"pick": "touch"}``) chooses among its
   critic's ``k`` best for several ``k``, in pt-table's scenes and as pt-table scores them.
 
@@ -139,9 +140,13 @@ def main() -> None:
                 f"  {kind:16s}: the same outcome {np.mean(hits == first):.1%}; a landed toss "
                 f"lands again {hits[first].mean():.1%}, a missed one {hits[~first].mean():.1%}"
             )
-        landings = sum(hits.astype(int) for hits in again.values())
+        # The unchanged repeat is the first toss again, bit for bit: only the perturbed
+        # ones say which actions land without the first toss's luck.
+        perturbed = REPEATS[1:]
+        landings = sum(again[kind].astype(int) for kind in perturbed)
         print(
-            f"the action that landed most often in the {len(again)} repeats, scored by the "
+            f"the action that landed most often in the {len(perturbed)} perturbed repeats, "
+            f"scored by the "
             f"first toss: {held_out_best(data, landings):.1%} in slot (the best of {args.k} "
             f"by the first toss itself: {held_out_best(data, first.astype(int)):.1%})"
         )

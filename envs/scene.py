@@ -260,7 +260,7 @@ class World:
         It never sleeps: Bullet wakes a sleeping box when a broadphase pair joins it to a
         moving body's island, and which pairs exist depends on earlier tosses, so a toss
         among sleeping boxes depended on the tosses before it. Awake, a box costs solver
-        time while it rests (tosses among boxes run about a quarter slower).
+        time while it rests (``benchmarks/history_cost.py``).
         """
         x, y = self.grid.slot_center(row, col)
         self.sim.set_pose(body, (x, y, SHELF_HEIGHT + self.obj.height / 2))
