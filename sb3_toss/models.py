@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -154,7 +155,11 @@ def restore(model: Any, path: str | Path, data: dict[str, Any] | None = None) ->
     """Weights, optimizer state and counters of a saved model into ``model`` (built with the
     same settings), with nothing unpickled."""
     data = read_data(path) if data is None else data
-    model.set_parameters(str(path), exact_match=True, device=model.device)
+    with warnings.catch_warnings():
+        # A refused pickle is reported by the caller in one line; torch's own note on it
+        # would add two more lines to stderr.
+        warnings.filterwarnings("ignore", category=UserWarning, module="torch._weights_only")
+        model.set_parameters(str(path), exact_match=True, device=model.device)
     for key in _COUNTERS:
         if key in data:
             setattr(model, key, data[key])
