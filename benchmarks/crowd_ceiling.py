@@ -146,9 +146,8 @@ def main() -> None:
         landings = sum(again[kind].astype(int) for kind in perturbed)
         print(
             f"the action that landed most often in the {len(perturbed)} perturbed repeats, "
-            f"scored by the "
-            f"first toss: {held_out_best(data, landings):.1%} in slot (the best of {args.k} "
-            f"by the first toss itself: {held_out_best(data, first.astype(int)):.1%})"
+            f"scored by the first toss: {held_out_best(data, landings):.1%} in slot (the best "
+            f"of {args.k} by the first toss itself: {held_out_best(data, first.astype(int)):.1%})"
         )
     if picker is not None:
         touch_pick_table(picker, obj, args.ks, args.trials, args.seed)
