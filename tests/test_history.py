@@ -11,7 +11,7 @@ from sb3_toss.envs.toss_env import ACTION_NVEC, action_to_angles
 from sb3_toss.objects import get_object
 
 OBJ = get_object("O1")
-# One scene each of C5F2M3, C3F3M0, C4F3M1 and C5F3M2, as pt-table builds them (half the
+# One scene each of C5F2M3, C3F3M0, C4F3M1 and C5F3M2, of the kind pt-table tosses in (half the
 # slots beyond the target's sides filled too).
 SCENES = evaluation_set(OBJ, per_pattern=1, seed=3)[-4:]
 
