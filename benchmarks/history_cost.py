@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from sb3_toss.envs.arrangement import evaluation_set
-from sb3_toss.envs.scene import SHELF_HEIGHT, World
+from sb3_toss.envs.scene import World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import ACTION_NVEC, action_to_angles
 from sb3_toss.errors import UsageError
@@ -45,8 +45,7 @@ def make_world(obj, setup: str) -> World:
         sim.forget_motion = lambda poses: None
 
         def put_in_slot(body: int, row: int, col: int) -> None:
-            x, y = world.grid.slot_center(row, col)
-            sim.set_pose(body, (x, y, SHELF_HEIGHT + obj.height / 2))
+            World.put_in_slot(world, body, row, col)  # then asleep until hit, as before
             sim.p.changeDynamics(body, -1, activationState=sim.p.ACTIVATION_STATE_SLEEP)
 
         world.put_in_slot = put_in_slot
