@@ -178,12 +178,16 @@ class Tosser:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Start and release angles of joints 2-4 for tossing ``obj`` into ``slot`` (a model
         that observes the neighbours reads them from ``occupancy``, the boxes in the slots)."""
-        _, model = self.model_for(obj)
+        name, model = self.model_for(obj)
         seen = observes_neighbours(model)
         if seen and occupancy is None:
             raise UsageError("this toss model observes the neighbours: give the occupancy")
         paper_state = model.observation_space.shape == OBS_SHAPES["paper"]
-        obs = make_observation(grasp, obj, grid, slot, paper_state, occupancy if seen else None)
+        # The model knows slots by where they are in its own box's container.
+        frame = None if name == obj.name else Grid(get_object(name))
+        obs = make_observation(
+            grasp, obj, grid, slot, paper_state, occupancy if seen else None, frame
+        )
         action, _ = model.predict(obs, deterministic=True)
         return action_to_angles(np.asarray(action))
 

@@ -112,9 +112,12 @@ def make_observation(
     slot: tuple[int, int],
     paper_state: bool,
     occupancy: np.ndarray | None = None,
+    frame: Grid | None = None,
 ) -> np.ndarray:
     """The observation ``Toss-v0`` gives for a grasp and a target slot; with ``occupancy``
     (``observe_neighbours``), the slot's :func:`neighbourhood_code` before the target.
+    ``frame``: the grid whose container codes the target's position (default ``grid``); a
+    model trained on another box reads the target in its own box's container.
 
     Public so that the arrangement run can ask a trained model where to toss.
     """
@@ -123,7 +126,7 @@ def make_observation(
     scaled = 2.0 * (raw - b[:, 0]) / (b[:, 1] - b[:, 0]) - 1.0
     if paper_state:
         return scaled.astype(np.float32)
-    (x0, y0), (sx, sy) = grid.inner_min, grid.inner_size
+    (x0, y0), (sx, sy) = (frame or grid).inner_min, (frame or grid).inner_size
     t = grid.slot_center(*slot)
     target = 2.0 * (t - (x0, y0)) / (sx, sy) - 1.0
     # The target stays last: the critic's search reads it there.

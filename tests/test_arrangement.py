@@ -147,6 +147,24 @@ def test_tosser_uses_the_nearest_trained_model_for_unknown_objects():
     assert only_o1.model_for(get_object("U3"))[0] == "O1"
 
 
+def test_tosser_codes_an_unknown_box_slot_in_the_trained_box_container():
+    """U3 (200 mm wide) tosses with O3's model (133 mm): the model reads the target where it
+    is in O3's container, not in U3's, whose slots are much further apart."""
+    model = FakeModel()
+    tosser = Tosser({"O3": model})
+    u3 = get_object("U3")
+    grasp = evaluation_set(u3)[0].grasp
+    tosser.angles(u3, Grid(u3), (3, 4), grasp)
+    # U3's slot (3, 4): centre x = 0.28 + 3.5 * 0.212 = 1.022 m, y = 2 * 0.112 = 0.224 m.
+    # O3's container: x from 0.28 over 4 * 0.145 = 0.58 m, y over 5 * 0.100 = 0.50 m.
+    x, y = model.calls[0][-2:]
+    assert x == pytest.approx(2 * (1.022 - 0.28) / 0.58 - 1, abs=1e-5)  # 1.5586: beyond O3's
+    assert y == pytest.approx(2 * (0.224 + 0.25) / 0.50 - 1, abs=1e-5)
+    # The trained box itself reads its own container: slot (3, 4) is at (0.75, 0.8).
+    tosser.angles(get_object("O3"), Grid(get_object("O3")), (3, 4), grasp)
+    assert model.calls[1][-2:] == pytest.approx([0.75, 0.8], abs=1e-6)
+
+
 def test_tosser_rejects_a_model_of_another_action_space():
     from gymnasium import spaces
 
