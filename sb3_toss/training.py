@@ -35,7 +35,7 @@ PREVIOUS = {"main": "prior.zip", "crowd": "model.zip"}
 #: What a run writes into its folder (``--overwrite`` removes these and nothing else)
 RUN_FILES = (
     "config.json", "prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "tb",
-    "checkpoint", "eval",
+    "checkpoint", "eval", "playbook.csv",
 )  # fmt: skip
 
 
@@ -97,6 +97,7 @@ _BOOLS = (
     "aimed_training",
     "crowd_value",
     "crowd_touch",
+    "crowd_playbook",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -254,6 +255,11 @@ class TrainConfig:
         stands around the slot: ``"ranker"`` (the crowd ranker) or ``"touch"`` (the critic's
         probability of landing times the touch head's of meeting no box; needs
         ``crowd_touch``, and no crowd stage: ``crowd_episodes`` defaults to 0)
+    :param crowd_playbook: the crowd stage builds a playbook instead of training the ranker:
+        for every slot and number of boxes beside it, the one toss among the critic's own
+        that landed most often among such boxes (``sb3_toss.envs.playbook``, a fixed budget
+        of about 12,600 tosses; ``crowd_episodes`` only turns the stage on). The model then
+        tosses the playbook's action wherever a box stands beside the slot
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -301,6 +307,7 @@ class TrainConfig:
     crowd_value: bool = True
     crowd_touch: bool = False
     crowd_pick: str = "ranker"
+    crowd_playbook: bool = False
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -394,6 +401,11 @@ class TrainConfig:
             raise UsageError(f"crowd_pick={self.crowd_pick!r}: expected one of {CROWD_PICKS}")
         if self.crowd_pick == "touch" and not self.crowd_touch:
             raise UsageError("crowd_pick='touch' needs the touch head: crowd_touch=true")
+        if self.crowd_playbook and (self.n_crowd_episodes == 0 or self.crowd_pick != "ranker"):
+            raise UsageError(
+                "crowd_playbook=true is built by the crowd stage: it needs crowd_episodes > 0 "
+                "(or its default) and crowd_pick='ranker'"
+            )
         if self.crowd_episodes or self.crowd_pick == "touch":
             what = "crowd_pick='touch'" if self.crowd_pick == "touch" else "crowd_episodes"
             if what == "crowd_episodes":
@@ -614,6 +626,10 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
                 kwargs["crowd"]["touch"] = True
             if config.crowd_pick != "ranker":
                 kwargs["crowd"]["pick"] = config.crowd_pick
+            if config.crowd_playbook:
+                from sb3_toss.envs.scene import COLS, ROWS
+
+                kwargs["crowd"]["playbook"] = [ROWS, COLS]
     return kwargs
 
 
@@ -798,6 +814,45 @@ def _close(env) -> None:
     env.close()
 
 
+def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool):
+    """The crowd stage of ``crowd_playbook``: the playbook of the main stage's model, written
+    into ``model.zip`` (and its log into ``playbook.csv``). An interrupted stage starts again
+    from the main stage's ``model.zip`` on ``--resume``."""
+    import pandas as pd
+
+    from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook
+    from sb3_toss.models import load_toss_model
+
+    kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=None, desc="playbook", unit="slot")
+
+    def on_done(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(1)
+
+    try:
+        book, log = build_playbook(
+            str(run_dir / "model.zip"), kwargs, config.seed, config.n_envs, on_done=on_done
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    model = load_toss_model(run_dir / "model.zip")
+    model.buffer_size = config.buffer_size  # as saved by the main stage
+    import torch as th
+
+    for net in (model.q_net, model.q_net_target):
+        net.playbook.copy_(th.as_tensor(book))
+    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / "playbook.csv", index=False)
+    model.save(run_dir / "model.zip")
+    return model
+
+
 def check_new_run(run_dir: str | Path) -> None:
     """Refuse to start a run in a folder that holds one (its log would mix two runs)."""
     held = [name for name in RUN_FILES if (Path(run_dir) / name).exists()]
@@ -860,6 +915,11 @@ def train(
     for index, stage in enumerate(stages):
         if state is not None and STAGES.index(stage) < STAGES.index(state.stage):
             continue  # finished before the interruption
+        if stage == "crowd" and config.crowd_playbook:
+            model = _playbook_stage(config, run_dir, progress_bar)
+            checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
+            state = None
+            continue
         env = make_vec_env(config, stage, seed_offset=1000 * index)
         total = config.stage_timesteps(stage)
         done = 0

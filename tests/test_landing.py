@@ -633,7 +633,7 @@ def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, va
     loaded = load_toss_model(tmp_path / "crowd.zip")
     assert loaded.q_net.crowd == {
         "k": 8, "net_arch": [32, 32], "cells": [4, 12], "value": value, "touch": touch,
-        "pick": pick,
+        "pick": pick, "playbook": None,
     }  # fmt: skip
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
     if touch:  # the touch head's optimizer too, for a run that continues
@@ -748,6 +748,8 @@ def test_crowd_ranker_reads_the_touch_heads_opinion_of_the_boxed_cells():
         ({"touch": True, "cells": [4, 10]}, "touch=True needs the eight cells"),
         ({"pick": "best"}, "crowd pick='best': expected one of"),
         ({"pick": "touch"}, "crowd pick='touch' needs the touch head"),
+        ({"playbook": [4]}, "crowd playbook=\\[4\\]: expected the grid's"),
+        ({"playbook": [4, 5], "cells": [4, 10]}, "playbook needs the eight cells"),
     ],
 )
 def test_crowd_ranker_options_are_checked(crowd, message):

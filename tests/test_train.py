@@ -92,6 +92,7 @@ def test_config_round_trip(tmp_path):
         ({"seed": -1}, "seed=-1 must be 0 to 2\\*\\*32 - 1"),
         ({"crowd_pick": "best"}, "crowd_pick='best': expected one of"),
         ({"crowd_pick": "touch"}, "crowd_pick='touch' needs the touch head"),
+        ({"crowd_playbook": "yes"}, "crowd_playbook='yes' must be true or false"),
         ({"train_while_stepping": 1}, "train_while_stepping=1 must be true or false"),
         ({"head": "critic", "crowd_episodes": 5}, "crowd_episodes=5 needs head='landing'"),
         ({"paper_state": True, "crowd_episodes": 5}, "crowd_episodes=5 needs paper_state=False"),

@@ -93,7 +93,13 @@ CROWD_DEFAULTS: dict[str, Any] = {
     "value": False,
     "touch": False,
     "pick": "ranker",
+    "playbook": None,
 }
+#: Which of the eight cells (row-major around the target, Toss-v0's ``observe_neighbours``
+#: order) are the target's four sides: a box there is a movable contact of its C-pattern
+SIDE_CELLS = (1, 3, 4, 6)
+#: Most boxes beside a slot: a playbook keeps one action per slot for 1 to 4 of them
+MAX_SIDES = 4
 #: How a crowd ranker chooses among the critic's ``k`` best where a box stands around the
 #: target: by the ranker's logit, or by the touch head alone (``"touch"``, needs ``touch``):
 #: the critic's probability of landing in the slot times the touch head's that the toss meets
@@ -160,7 +166,19 @@ def _check_crowd(
         raise UsageError(f"crowd pick={spec['pick']!r}: expected one of {CROWD_PICKS}")
     if spec["pick"] == "touch" and not spec["touch"]:
         raise UsageError("crowd pick='touch' needs the touch head: touch=True")
+    book = spec["playbook"]
+    if book is not None:
+        if (
+            not isinstance(book, (list, tuple))
+            or len(book) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in book)
+        ):
+            raise UsageError(f"crowd playbook={book!r}: expected the grid's [rows, cols]")
+        if cells[1] - cells[0] != 8:
+            raise UsageError(f"crowd playbook needs the eight cells around the target: {cells}")
+        book = [int(v) for v in book]
     return {
+        "playbook": book,
         "k": int(k),
         "net_arch": [int(v) for v in arch],
         "cells": [int(c) for c in cells],
@@ -549,6 +567,12 @@ class BranchingQNetwork(BasePolicy):
             # Saved with the weights: an untrained ranker (a model saved before its crowd
             # stage) leaves every action to the critic.
             self.register_buffer("crowd_ready", th.tensor(False))
+        if crowd is not None and crowd["playbook"] is not None:
+            # One action (0-based bins) per slot and number of boxes beside it, -1 where none
+            # was chosen; saved with the weights.
+            rows, cols = crowd["playbook"]
+            book = th.full((rows * cols, MAX_SIDES, len(nvec)), -1, dtype=th.int64)
+            self.register_buffer("playbook", book)
 
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
         self.register_buffer("nvec", th.as_tensor(nvec), persistent=False)
@@ -708,7 +732,30 @@ class BranchingQNetwork(BasePolicy):
         chosen = proposals.gather(1, index).squeeze(1)
         # The touch head learned in the main stage, the ranker only if the crowd stage ran.
         use = self.crowded(obs) if touch else self.crowded(obs) & self.crowd_ready
-        return th.where(use.unsqueeze(1), chosen, best)
+        best = th.where(use.unsqueeze(1), chosen, best)
+        if self.crowd["playbook"] is None:
+            return best
+        entry = self.playbook_entry(obs)
+        return th.where((entry >= 0).all(dim=1, keepdim=True), entry, best)
+
+    def playbook_entry(self, obs: PyTorchObs) -> th.Tensor:
+        """The playbook's action (0-based bins) for each observation's slot and number of
+        boxes beside it, -1 where it has none (no box beside the slot, a target that is not
+        a slot centre, or no entry): shape (batch, n_branches)."""
+        full = super().extract_features(obs, self.features_extractor)
+        start, _ = self.crowd["cells"]
+        sides = (full[:, [start + i for i in SIDE_CELLS]] > 0.5).sum(dim=1)
+        rows, cols = self.crowd["playbook"]
+        # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
+        where = (full[:, -2:] + 1.0) / 2.0 * full.new_tensor([rows, cols]) - 0.5
+        cell = where.round()
+        centre = ((where - cell).abs() < 1e-3).all(dim=1)
+        r = cell[:, 0].clamp(0, rows - 1).long()
+        c = cell[:, 1].clamp(0, cols - 1).long()
+        entry = self.playbook[r * cols + c, (sides - 1).clamp(min=0)]
+        inside = (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
+        valid = centre & inside & (sides > 0)
+        return th.where(valid.unsqueeze(1), entry, th.full_like(entry, -1))
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:
         """The shared torso's output."""

@@ -1,0 +1,89 @@
+"""
+The crowd playbook against the crowd ranker, on one trained model, in pt-table's scenes.
+
+A model trained with the default crowd stage (its ranker) is given a playbook built from
+its own critic (``sb3_toss.envs.playbook``: for every slot and number of boxes beside it,
+the critic's greedy tosses for that slot, successive halving among such boxes), in the same
+process. Both then toss pt-table's scenes (``--trials`` per C-pattern, its seeds): the model
+as trained, and the model acting on the playbook wherever a box stands beside the slot.
+Printed: the playbook's cost, Table I's mean, its rank correlation with the paper's, and
+every C-pattern's rate, for both.
+
+Usage::
+
+    python benchmarks/crowd_playbook.py report/seed0/runs/O1/model.zip --object O1 \\
+        --trials 30 --n-jobs 2
+"""
+
+import argparse
+import copy
+import time
+
+import numpy as np
+import torch as th
+
+from sb3_toss.commands.pt_table import PT_TABLE_SEED
+from sb3_toss.envs.arrangement import Simulator, Tosser, evaluation_set
+from sb3_toss.envs.playbook import ROUNDS, build_playbook
+from sb3_toss.envs.scene import COLS, ROWS
+from sb3_toss.errors import UsageError
+from sb3_toss.models import load_toss_model
+from sb3_toss.objects import get_object
+from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
+
+
+def with_playbook(model, book: np.ndarray):
+    """A copy of a crowd model that acts on ``book`` (what ``crowd_playbook=true`` trains)."""
+    other = copy.deepcopy(model)
+    for net in (other.q_net, other.q_net_target):
+        net.crowd = {**net.crowd, "playbook": [ROWS, COLS]}
+        net.register_buffer("playbook", th.as_tensor(book))
+    return other
+
+
+def table(model, obj, trials: int, seed: int) -> dict[str, float]:
+    """PT success per C-pattern in pt-table's scenes."""
+    sim = Simulator(obj, Tosser({obj.name: model}), "hand")
+    envs = evaluation_set(obj, per_pattern=trials, seed=PT_TABLE_SEED + seed)
+    hits: dict[str, list[bool]] = {}
+    for env in envs:
+        hits.setdefault(env.cpattern.name, []).append(sim(env, "PT", 0).in_slot)
+    sim.close()
+    return {p.name: 100.0 * float(np.mean(hits[p.name])) for p in ALL_CPATTERNS}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("model", help="a model trained with the crowd ranker (the default)")
+    parser.add_argument("--object", default="O1")
+    parser.add_argument("--trials", type=int, default=30, help="tosses per C-pattern")
+    parser.add_argument("--n-jobs", type=int, default=2, help="processes building the playbook")
+    parser.add_argument("--seed", type=int, default=0, help="pt-table's --seed and the build's")
+    args = parser.parse_args()
+    try:
+        if args.trials < 1 or args.n_jobs < 1:
+            raise UsageError(f"--trials {args.trials}, --n-jobs {args.n_jobs}: must be >= 1")
+        obj = get_object(args.object)
+        model = load_toss_model(args.model)
+        if getattr(model.q_net, "crowd", None) is None:
+            raise UsageError(f"{args.model}: not a crowd model (train it with a crowd stage)")
+    except UsageError as err:
+        parser.exit(2, f"crowd_playbook.py: {err}\n")
+    t0 = time.time()
+    book, log = build_playbook(args.model, {"object_name": obj.name}, args.seed, args.n_jobs)
+    built = time.time() - t0
+    tosses = sum(row[4] for row in log)
+    print(f"playbook: {len(log)} candidates, {tosses} tosses, {built:.0f} s ({args.n_jobs} jobs)")
+    paper = {p.name: v for p, v in paper_table().items() if v is not None}
+    rows = {"ranker (as trained)": model, "playbook": with_playbook(model, book)}
+    print(f"{'model':20} {'mean':>5} {'rho':>5}  " + " ".join(p.name for p in ALL_CPATTERNS))
+    for name, m in rows.items():
+        rates = table(m, obj, args.trials, args.seed)
+        rho = spearman([rates[n] for n in paper], list(paper.values()))
+        cells = " ".join(f"{rates[p.name]:6.0f}" for p in ALL_CPATTERNS)
+        print(f"{name:20} {np.mean(list(rates.values())):5.1f} {rho:5.2f}  {cells}")
+    print(f"({time.time() - t0:.0f} s; halving rounds {list(ROUNDS)}; {args.trials} per pattern)")
+
+
+if __name__ == "__main__":
+    main()

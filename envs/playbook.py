@@ -1,0 +1,151 @@
+"""The crowd playbook: one toss per slot and number of boxes beside it, chosen among boxes.
+
+For every slot of the grid and every number of movable neighbours its walls allow (1 to 4),
+the model's own greedy tosses for that slot are the candidates; successive halving tosses
+each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
+further slots filled, a fresh grasp per toss) and keeps the candidates that landed most
+often, until one is left. It acts for the model wherever that many boxes stand beside
+that slot, whatever the grasp (``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
+Every combination has its own seed, so the result does not depend on the worker count.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from sb3_toss.errors import UsageError
+from sb3_toss.patterns import ALL_CPATTERNS, CPattern, side_kinds
+
+from .scene import COLS, ROWS
+from .toss_env import ACTION_NVEC
+
+#: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept)
+ROUNDS = ((4, 8), (8, 3), (16, 1))
+#: Greedy tosses of the model that make the candidates (distinct ones are kept)
+CANDIDATES = 32
+#: Share of the slots beyond the target's sides that hold a box, as in pt-table's scenes
+FILL = 0.5
+#: Columns of the playbook log, one row per candidate and combination
+LOG_COLUMNS = ("row", "col", "cpattern", "action", "tosses", "landed", "chosen")
+
+
+def combinations(rows: int = ROWS, cols: int = COLS) -> list[tuple[tuple[int, int], CPattern]]:
+    """Every (slot, C-pattern) with at least one movable neighbour, in grid order."""
+    empty = np.zeros((rows, cols), dtype=bool)
+    out = []
+    for r in range(rows):
+        for c in range(cols):
+            walls = side_kinds(empty, r, c).count("wall")
+            out += [((r, c), p) for p in ALL_CPATTERNS if p.n_walls == walls and p.n_movable]
+    return out
+
+
+def check_rounds(rounds: Sequence[tuple[int, int]]) -> None:
+    """Refuse rounds that toss nothing or keep no candidate."""
+    if not rounds or any(n < 1 or keep < 1 for n, keep in rounds) or rounds[-1][1] != 1:
+        raise UsageError(f"playbook rounds {list(rounds)}: positive sizes ending in 1 kept")
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init(model_path: str, env_kwargs: dict[str, Any]) -> None:
+    from sb3_toss.models import load_toss_model
+
+    from .toss_env import TossEnv
+
+    _WORKER["model"] = load_toss_model(model_path)
+    _WORKER["env"] = TossEnv(**env_kwargs)
+
+
+def _close() -> None:
+    if "env" in _WORKER:
+        _WORKER.pop("env").close()
+        _WORKER.clear()
+
+
+def choose(job: tuple[tuple[int, int], str, int, tuple]) -> tuple[Any, ...]:
+    """One combination's halving: (slot, pattern name, log rows, chosen 0-based bins)."""
+    slot, name, seed, rounds = job
+    model, env = _WORKER["model"], _WORKER["env"]
+    start = np.asarray(model.q_net.action_start)
+    index = [p.name for p in ALL_CPATTERNS].index(name)
+    env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
+    options = {"slot": slot, "cpattern": name}
+    candidates: dict[tuple[int, ...], list[bool]] = {}
+    for _ in range(CANDIDATES):
+        obs, _ = env.reset(options=options)
+        action, _ = model.predict(obs, deterministic=True)
+        candidates.setdefault(tuple(int(v) for v in action), [])
+    alive = list(candidates)
+    for n_scenes, keep in rounds:
+        for _ in range(n_scenes):
+            env.reset(options=options)
+            for action in alive:  # the same boxes for every candidate, a new grasp each
+                info = env.step(np.asarray(action))[4]
+                candidates[action].append(bool(info["in_slot"]))
+        # Stable: ties keep the model's own order (its first greedy toss first).
+        alive = sorted(alive, key=lambda a: -np.mean(candidates[a]))[:keep]
+    chosen = alive[0]
+    log = [
+        (*slot, name, " ".join(map(str, a)), len(v), int(sum(v)), a == chosen)
+        for a, v in candidates.items()
+    ]
+    return slot, name, log, np.asarray(chosen) - start
+
+
+def build_playbook(
+    model_path: str,
+    env_kwargs: dict[str, Any],
+    seed: int,
+    n_jobs: int = 1,
+    rounds: Sequence[tuple[int, int]] = ROUNDS,
+    on_done: Callable[[int, int], None] | None = None,
+) -> tuple[np.ndarray, list[tuple]]:
+    """The playbook of a saved model: (rows * cols, 4, n_branches) 0-based bins, -1 where a
+    slot allows fewer boxes beside it, and the log (:data:`LOG_COLUMNS`).
+
+    :param model_path: the model ``.zip`` (its critic makes the candidates)
+    :param env_kwargs: ``TossEnv`` arguments of the model's box and arm (``fill`` and the
+        neighbourhood are set here)
+    :param seed: base seed; each combination's scenes and grasps follow from it alone
+    :param n_jobs: worker processes
+    :param rounds: see :data:`ROUNDS`
+    :param on_done: called with (combinations done, all) after each
+    """
+    check_rounds(rounds)
+    kwargs = {
+        **env_kwargs,
+        "fill": FILL,
+        "neighbours": True,
+        "observe_neighbours": True,
+        # Long enough for every candidate of a round in one scene.
+        "episode_length": CANDIDATES + 1,
+    }
+    jobs = [(slot, p.name, seed, tuple(rounds)) for slot, p in combinations()]
+    book = np.full((ROWS * COLS, 4, len(ACTION_NVEC)), -1, dtype=np.int64)
+    log: list[tuple] = []
+
+    def take(results) -> None:
+        for done, (slot, name, rows, bins) in enumerate(results, start=1):
+            pattern = next(p for p in ALL_CPATTERNS if p.name == name)
+            book[slot[0] * COLS + slot[1], pattern.n_movable - 1] = bins
+            log.extend(rows)
+            if on_done is not None:
+                on_done(done, len(jobs))
+
+    if n_jobs == 1:
+        _init(model_path, kwargs)
+        try:
+            take(choose(job) for job in jobs)
+        finally:
+            _close()
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(n_jobs, initializer=_init, initargs=(model_path, kwargs)) as pool:
+            take(pool.imap(choose, jobs))
+    return book, log

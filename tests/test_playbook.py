@@ -1,0 +1,118 @@
+"""The crowd playbook: its combinations, how the model acts on it, save/load, the build."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch as th
+
+from sb3_toss.envs.playbook import build_playbook, check_rounds, combinations
+from sb3_toss.envs.toss_env import TossEnv, draw_grasp, make_observation
+from sb3_toss.errors import UsageError
+from sb3_toss.models import load_toss_model
+from sb3_toss.objects import get_object
+from sb3_toss.training import TrainConfig, build_model, train
+
+O1 = get_object("O1")
+
+
+def test_every_crowded_combination_once():
+    combos = combinations()
+    # 6 inner slots with 1-4 boxes beside them, 10 edge slots with 1-3, 4 corners with 1-2.
+    assert len(combos) == 6 * 4 + 10 * 3 + 4 * 2 == 62
+    assert len(set((s, p.name) for s, p in combos)) == 62
+    assert {p.n_movable for s, p in combos if s == (1, 2)} == {1, 2, 3, 4}
+    assert {p.n_movable for s, p in combos if s == (0, 0)} == {1, 2}
+    with pytest.raises(UsageError, match="ending in 1"):
+        check_rounds([(4, 2)])
+
+
+@pytest.fixture(scope="module")
+def playbook_model():
+    env = TossEnv(observe_neighbours=True)
+    model = build_model(TrainConfig(crowd_playbook=True, seed=3), env)
+    yield model, env
+    env.close()
+
+
+def observation(env, slot, boxes):
+    occupancy = np.zeros((4, 5), dtype=bool)
+    for cell in boxes:
+        occupancy[cell] = True
+    grasp = draw_grasp(O1, np.random.default_rng(1))
+    return make_observation(grasp, O1, env.world.grid, slot, False, occupancy)
+
+
+def test_the_playbook_acts_where_boxes_stand_beside_its_slot(playbook_model, tmp_path):
+    model, env = playbook_model
+    assert model.q_net.crowd["playbook"] == [4, 5]
+    entry = np.array([1, 2, 3, 4, 5, 6])
+    with th.no_grad():
+        model.q_net.playbook[1 * 5 + 2, 1] = th.as_tensor(entry)  # slot (1, 2), two boxes
+    two_beside = observation(env, (1, 2), [(0, 2), (1, 3)])
+    np.testing.assert_array_equal(model.predict(two_beside, deterministic=True)[0], entry)
+    # Not for one box beside it, nor a box at a corner only, nor another slot: the critic's.
+    critic = [
+        observation(env, (1, 2), [(0, 2)]),
+        observation(env, (1, 2), [(0, 1)]),
+        observation(env, (2, 2), [(1, 2), (2, 3)]),
+    ]
+    for obs in critic:
+        action = model.predict(obs, deterministic=True)[0]
+        assert not np.array_equal(action, entry)
+        with th.no_grad():
+            saved = model.q_net.playbook.clone()
+            model.q_net.playbook.fill_(-1)
+            np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], action)
+            model.q_net.playbook.copy_(saved)
+    # A target between slots (an unknown box coded in this box's container) is no slot.
+    off = two_beside.copy()
+    off[-1] += 0.05
+    assert not np.array_equal(model.predict(off, deterministic=True)[0], entry)
+    # Saved with the weights: a fresh load acts the same, playbook included.
+    model.save(tmp_path / "m.zip")
+    loaded = load_toss_model(tmp_path / "m.zip")
+    batch = np.stack([two_beside, *critic, off])
+    np.testing.assert_array_equal(
+        loaded.predict(batch, deterministic=True)[0], model.predict(batch, deterministic=True)[0]
+    )
+
+
+def test_playbook_needs_the_crowd_stage():
+    with pytest.raises(UsageError, match="crowd_playbook=true"):
+        TrainConfig(crowd_playbook=True, crowd_episodes=0)
+    with pytest.raises(UsageError, match="crowd_playbook=true"):
+        TrainConfig(crowd_playbook=True, crowd_pick="touch", crowd_touch=True)
+
+
+@pytest.mark.slow
+def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_path):
+    config = TrainConfig(
+        episodes=2,
+        prior_episodes=1,
+        episode_length=10,
+        learning_starts=5,
+        checkpoint_every=0,
+        crowd_playbook=True,
+        n_envs=2,
+    )
+    model = train(config, tmp_path, progress_bar=False)
+    book = model.q_net.playbook.numpy().reshape(4, 5, 4, 6)
+    log = pd.read_csv(tmp_path / "playbook.csv")
+    assert log.groupby(["row", "col", "cpattern"])["chosen"].sum().eq(1).all()
+    assert len(log.groupby(["row", "col", "cpattern"])) == 62
+    assert (book[1, 2] >= 0).all()  # an inner slot: one to four boxes beside it
+    assert (book[0, 0, :2] >= 0).all() and (book[0, 0, 2:] == -1).all()  # a corner: two
+    chosen = log[log["chosen"] & (log["row"] == 1) & (log["col"] == 2)]
+    assert {tuple(map(int, a.split())) for a in chosen["action"]} == {
+        tuple(book[1, 2, n]) for n in range(4)
+    }
+    # The halving kept the candidate that landed most often in the last round it was in.
+    assert (chosen["tosses"] == chosen["tosses"].max()).all()
+    # One worker builds what two build (a short halving, to keep the test short).
+    kwargs = {"object_name": "O1", "arm": "hand"}
+    path = str(tmp_path / "model.zip")
+    one, _ = build_playbook(path, kwargs, config.seed, n_jobs=1, rounds=[(1, 1)])
+    two, _ = build_playbook(path, kwargs, config.seed, n_jobs=2, rounds=[(1, 1)])
+    np.testing.assert_array_equal(one, two)
