@@ -54,18 +54,28 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init(model_path: str, env_kwargs: dict[str, Any]) -> None:
+    import torch as th
+
     from sb3_toss.models import load_toss_model
 
     from .toss_env import TossEnv
 
+    # One thread per worker: the workers share the cores, and the critic's values (hence
+    # the candidates) come out the same in one process as in several.
+    _WORKER["threads"] = th.get_num_threads()
+    th.set_num_threads(1)
     _WORKER["model"] = load_toss_model(model_path)
     _WORKER["env"] = TossEnv(**env_kwargs)
 
 
 def _close() -> None:
+    import torch as th
+
     if "env" in _WORKER:
         _WORKER.pop("env").close()
-        _WORKER.clear()
+    if "threads" in _WORKER:
+        th.set_num_threads(_WORKER["threads"])
+    _WORKER.clear()
 
 
 def choose(job: tuple[tuple[int, int], str, int, tuple]) -> tuple[Any, ...]:

@@ -255,11 +255,11 @@ class TrainConfig:
         stands around the slot: ``"ranker"`` (the crowd ranker) or ``"touch"`` (the critic's
         probability of landing times the touch head's of meeting no box; needs
         ``crowd_touch``, and no crowd stage: ``crowd_episodes`` defaults to 0)
-    :param crowd_playbook: the crowd stage builds a playbook instead of training the ranker:
-        for every slot and number of boxes beside it, the one toss among the critic's own
-        that landed most often among such boxes (``sb3_toss.envs.playbook``, a fixed budget
-        of about 12,600 tosses; ``crowd_episodes`` only turns the stage on). The model then
-        tosses the playbook's action wherever a box stands beside the slot
+    :param crowd_playbook: after the crowd stage has trained the ranker, build a playbook:
+        for every slot and number of boxes beside it, the one toss among the model's own
+        that landed most often among such boxes (``sb3_toss.envs.playbook``, about 12,600
+        more tosses). The model then tosses the playbook's action wherever a box stands
+        beside the slot
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -815,9 +815,9 @@ def _close(env) -> None:
 
 
 def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool):
-    """The crowd stage of ``crowd_playbook``: the playbook of the main stage's model, written
-    into ``model.zip`` (and its log into ``playbook.csv``). An interrupted stage starts again
-    from the main stage's ``model.zip`` on ``--resume``."""
+    """The end of the crowd stage with ``crowd_playbook``: the playbook of the model the crowd
+    stage saved (its ranker's choices are the candidates), written into ``model.zip`` and
+    its log into ``playbook.csv``."""
     import pandas as pd
 
     from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook
@@ -915,11 +915,6 @@ def train(
     for index, stage in enumerate(stages):
         if state is not None and STAGES.index(stage) < STAGES.index(state.stage):
             continue  # finished before the interruption
-        if stage == "crowd" and config.crowd_playbook:
-            model = _playbook_stage(config, run_dir, progress_bar)
-            checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
-            state = None
-            continue
         env = make_vec_env(config, stage, seed_offset=1000 * index)
         total = config.stage_timesteps(stage)
         done = 0
@@ -955,6 +950,9 @@ def train(
             # The crowd stage's model is the run's: acting, it explores no more.
             model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
+            if stage == "crowd" and config.crowd_playbook:
+                # Before the stage counts as finished: a resume builds it again.
+                model = _playbook_stage(config, run_dir, progress_bar)
             # The checkpoint now points at the start of the next stage (or the end).
             checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
         finally:

@@ -264,10 +264,12 @@ def run(args: argparse.Namespace) -> int:
     stages = f"{config.n_prior_episodes} prior + {config.episodes} main"
     if config.n_crowd_episodes:
         stages += f" + {config.n_crowd_episodes} crowd"
-    stages += " episodes"
+    stages += f" episodes x {config.episode_length} tosses"
+    if config.crowd_playbook:
+        stages += ", then the crowd playbook"
     print(
-        f"training {config.label}: {stages} x {config.episode_length} tosses, "
-        f"{config.n_envs} env(s), seed {config.seed} -> {run_dir}"
+        f"training {config.label}: {stages}, {config.n_envs} env(s), seed {config.seed} "
+        f"-> {run_dir}"
     )
     try:
         train(
