@@ -1,7 +1,8 @@
 """The crowd playbook: one toss per slot and number of boxes beside it, chosen among boxes.
 
 For every slot of the grid and every number of movable neighbours its walls allow (1 to 4),
-the model's own greedy tosses for that slot are the candidates; successive halving tosses
+the model's own deterministic tosses there (with a trained ranker, its choices among the
+critic's best) are the candidates; successive halving tosses
 each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
 further slots filled, a fresh grasp per toss) and keeps the candidates that landed most
 often, until one is left. It acts for the model wherever that many boxes stand beside
@@ -25,10 +26,12 @@ from .toss_env import ACTION_NVEC
 
 #: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept)
 ROUNDS = ((4, 8), (8, 3), (16, 1))
-#: Greedy tosses of the model that make the candidates (distinct ones are kept)
+#: Deterministic tosses of the model that make the candidates (distinct ones are kept)
 CANDIDATES = 32
 #: Share of the slots beyond the target's sides that hold a box, as in pt-table's scenes
 FILL = 0.5
+#: Most boxes beside a slot: the playbook has one entry per slot for 1 to this many
+MOST_BESIDE = 4
 #: Columns of the playbook log, one row per candidate and combination
 LOG_COLUMNS = ("row", "col", "cpattern", "action", "tosses", "landed", "chosen")
 
@@ -116,10 +119,10 @@ def build_playbook(
     rounds: Sequence[tuple[int, int]] = ROUNDS,
     on_done: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, list[tuple]]:
-    """The playbook of a saved model: (rows * cols, 4, n_branches) 0-based bins, -1 where a
-    slot allows fewer boxes beside it, and the log (:data:`LOG_COLUMNS`).
+    """The playbook of a saved model: (rows * cols, :data:`MOST_BESIDE`, n_branches) 0-based
+    bins, -1 where a slot allows fewer boxes beside it, and the log (:data:`LOG_COLUMNS`).
 
-    :param model_path: the model ``.zip`` (its critic makes the candidates)
+    :param model_path: the model ``.zip`` (its deterministic tosses are the candidates)
     :param env_kwargs: ``TossEnv`` arguments of the model's box and arm (``fill`` and the
         neighbourhood are set here)
     :param seed: base seed; each combination's scenes and grasps follow from it alone
@@ -137,7 +140,7 @@ def build_playbook(
         "episode_length": CANDIDATES + 1,
     }
     jobs = [(slot, p.name, seed, tuple(rounds)) for slot, p in combinations()]
-    book = np.full((ROWS * COLS, 4, len(ACTION_NVEC)), -1, dtype=np.int64)
+    book = np.full((ROWS * COLS, MOST_BESIDE, len(ACTION_NVEC)), -1, dtype=np.int64)
     log: list[tuple] = []
 
     def take(results) -> None:

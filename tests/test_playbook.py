@@ -88,15 +88,9 @@ def test_playbook_needs_the_crowd_stage():
 
 @pytest.mark.slow
 def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_path):
-    config = TrainConfig(
-        episodes=2,
-        prior_episodes=1,
-        episode_length=10,
-        learning_starts=5,
-        checkpoint_every=0,
-        crowd_playbook=True,
-        n_envs=2,
-    )
+    # The run's budget as test_train's TINY, with two workers.
+    tiny = {"episodes": 2, "prior_episodes": 1, "episode_length": 10, "learning_starts": 5}
+    config = TrainConfig(**tiny, checkpoint_every=0, crowd_playbook=True, n_envs=2)
     model = train(config, tmp_path, progress_bar=False)
     book = model.q_net.playbook.numpy().reshape(4, 5, 4, 6)
     log = pd.read_csv(tmp_path / "playbook.csv")
