@@ -21,15 +21,14 @@ import time
 
 import numpy as np
 import torch as th
+from online_learners import pt_table
 
-from sb3_toss.commands.pt_table import PT_TABLE_SEED
-from sb3_toss.envs.arrangement import Simulator, Tosser, evaluation_set
 from sb3_toss.envs.playbook import ROUNDS, build_playbook
 from sb3_toss.envs.scene import COLS, ROWS
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
 from sb3_toss.objects import get_object
-from sb3_toss.patterns import ALL_CPATTERNS, paper_table, spearman
+from sb3_toss.patterns import ALL_CPATTERNS
 
 
 def with_playbook(model, book: np.ndarray):
@@ -39,17 +38,6 @@ def with_playbook(model, book: np.ndarray):
         net.crowd = {**net.crowd, "playbook": [ROWS, COLS]}
         net.register_buffer("playbook", th.as_tensor(book))
     return other
-
-
-def table(model, obj, trials: int, seed: int) -> dict[str, float]:
-    """PT success per C-pattern in pt-table's scenes."""
-    sim = Simulator(obj, Tosser({obj.name: model}), "hand")
-    envs = evaluation_set(obj, per_pattern=trials, seed=PT_TABLE_SEED + seed)
-    hits: dict[str, list[bool]] = {}
-    for env in envs:
-        hits.setdefault(env.cpattern.name, []).append(sim(env, "PT", 0).in_slot)
-    sim.close()
-    return {p.name: 100.0 * float(np.mean(hits[p.name])) for p in ALL_CPATTERNS}
 
 
 def main() -> None:
@@ -74,14 +62,14 @@ def main() -> None:
     built = time.time() - t0
     tosses = sum(row[4] for row in log)
     print(f"playbook: {len(log)} candidates, {tosses} tosses, {built:.0f} s ({args.n_jobs} jobs)")
-    paper = {p.name: v for p, v in paper_table().items() if v is not None}
     rows = {"ranker (as trained)": model, "playbook": with_playbook(model, book)}
     print(f"{'model':20} {'mean':>5} {'rho':>5}  " + " ".join(p.name for p in ALL_CPATTERNS))
+    # pt-table's scenes and scoring, as online_learners.py measures a learner among boxes.
+    scoring = argparse.Namespace(object=obj.name, pt_trials=args.trials)
     for name, m in rows.items():
-        rates = table(m, obj, args.trials, args.seed)
-        rho = spearman([rates[n] for n in paper], list(paper.values()))
-        cells = " ".join(f"{rates[p.name]:6.0f}" for p in ALL_CPATTERNS)
-        print(f"{name:20} {np.mean(list(rates.values())):5.1f} {rho:5.2f}  {cells}")
+        scores = pt_table(m, scoring, args.seed)
+        cells = " ".join(f"{100 * scores['pt'][p.name]:6.0f}" for p in ALL_CPATTERNS)
+        print(f"{name:20} {100 * scores['pt_mean']:5.1f} {scores['spearman']:5.2f}  {cells}")
     print(f"({time.time() - t0:.0f} s; halving rounds {list(ROUNDS)}; {args.trials} per pattern)")
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from sb3_toss.errors import UsageError
-from sb3_toss.patterns import ALL_CPATTERNS, CPattern, side_kinds
+from sb3_toss.patterns import ALL_CPATTERNS, CPattern, parse_cpattern, side_kinds
 
 from .scene import COLS, ROWS
 from .toss_env import ACTION_NVEC
@@ -86,7 +86,7 @@ def choose(job: tuple[tuple[int, int], str, int, tuple]) -> tuple[Any, ...]:
     slot, name, seed, rounds = job
     model, env = _WORKER["model"], _WORKER["env"]
     start = np.asarray(model.q_net.action_start)
-    index = [p.name for p in ALL_CPATTERNS].index(name)
+    index = ALL_CPATTERNS.index(parse_cpattern(name))
     env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
     options = {"slot": slot, "cpattern": name}
     candidates: dict[tuple[int, ...], list[bool]] = {}
@@ -145,8 +145,7 @@ def build_playbook(
 
     def take(results) -> None:
         for done, (slot, name, rows, bins) in enumerate(results, start=1):
-            pattern = next(p for p in ALL_CPATTERNS if p.name == name)
-            book[slot[0] * COLS + slot[1], pattern.n_movable - 1] = bins
+            book[slot[0] * COLS + slot[1], parse_cpattern(name).n_movable - 1] = bins
             log.extend(rows)
             if on_done is not None:
                 on_done(done, len(jobs))

@@ -820,7 +820,7 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool):
     its log into ``playbook.csv``."""
     import pandas as pd
 
-    from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook
+    from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook, combinations
     from sb3_toss.models import load_toss_model
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
@@ -828,11 +828,10 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool):
     if progress_bar:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=None, desc="playbook", unit="slot")
+        bar = tqdm(total=len(combinations()), desc="playbook", unit="slot")
 
     def on_done(done: int, total: int) -> None:
         if bar is not None:
-            bar.total = total
             bar.update(1)
 
     try:
