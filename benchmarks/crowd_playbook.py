@@ -1,11 +1,12 @@
 """
 The crowd playbook against the crowd ranker, on one trained model, in pt-table's scenes.
 
-A model trained with the default crowd stage (its ranker) is given a playbook built from
-its own critic (``sb3_toss.envs.playbook``: for every slot and number of boxes beside it,
-the critic's greedy tosses for that slot, successive halving among such boxes), in the same
-process. Both then toss pt-table's scenes (``--trials`` per C-pattern, its seeds): the model
-as trained, and the model acting on the playbook wherever a box stands beside the slot.
+A model trained with a crowd stage (its ranker) is given a playbook built anew from its own
+tosses (``sb3_toss.envs.playbook``: for every slot and number of boxes beside it, the
+model's greedy tosses for that slot, successive halving among such boxes; a playbook it was
+trained with is set aside), in the same process. Both then toss pt-table's scenes
+(``--trials`` per C-pattern, its seeds): the model on its ranker alone, and the model
+acting on the playbook wherever a box stands beside the slot.
 Printed: the playbook's cost, Table I's mean, its rank correlation with the paper's, and
 every C-pattern's rate, for both.
 
@@ -32,7 +33,7 @@ from sb3_toss.patterns import ALL_CPATTERNS
 
 
 def with_playbook(model, book: np.ndarray):
-    """A copy of a crowd model that acts on ``book`` (what ``crowd_playbook=true`` trains)."""
+    """A copy of a crowd model that acts on ``book`` (all -1: on none, the ranker alone)."""
     other = copy.deepcopy(model)
     for net in (other.q_net, other.q_net_target):
         net.crowd = {**net.crowd, "playbook": [ROWS, COLS]}
@@ -62,7 +63,11 @@ def main() -> None:
     built = time.time() - t0
     tosses = sum(row[4] for row in log)
     print(f"playbook: {len(log)} candidates, {tosses} tosses, {built:.0f} s ({args.n_jobs} jobs)")
-    rows = {"ranker (as trained)": model, "playbook": with_playbook(model, book)}
+    # A model trained with a playbook (today's default) is scored without it as the ranker.
+    rows = {
+        "ranker": with_playbook(model, np.full_like(book, -1)),
+        "playbook": with_playbook(model, book),
+    }
     print(f"{'model':20} {'mean':>5} {'rho':>5}  " + " ".join(p.name for p in ALL_CPATTERNS))
     # pt-table's scenes and scoring, as online_learners.py measures a learner among boxes.
     scoring = argparse.Namespace(object=obj.name, pt_trials=args.trials)

@@ -28,6 +28,9 @@ from .toss_env import ACTION_NVEC
 ROUNDS = ((4, 8), (8, 3), (16, 1))
 #: Deterministic tosses of the model that make the candidates (distinct ones are kept)
 CANDIDATES = 32
+#: Crowd-stage tosses from which a run builds the full playbook (the protocol's 200 crowd
+#: episodes of 30); a shorter crowd stage builds a proportionally smaller one
+FULL_AT = 6000
 #: Share of the slots beyond the target's sides that hold a box, as in pt-table's scenes
 FILL = 0.5
 #: Most boxes beside a slot: the playbook has one entry per slot for 1 to this many
@@ -45,6 +48,16 @@ def combinations(rows: int = ROWS, cols: int = COLS) -> list[tuple[tuple[int, in
             walls = side_kinds(empty, r, c).count("wall")
             out += [((r, c), p) for p in ALL_CPATTERNS if p.n_walls == walls and p.n_movable]
     return out
+
+
+def scaled(crowd_tosses: int) -> tuple[int, tuple[tuple[int, int], ...]]:
+    """(candidates, rounds) for a run whose crowd stage tossed ``crowd_tosses`` times: the
+    full :data:`CANDIDATES` and :data:`ROUNDS` from :data:`FULL_AT` on, else each scaled by
+    the share (at least two candidates and one scene a round), so that a short run builds
+    a short playbook."""
+    share = min(1.0, max(0, crowd_tosses) / FULL_AT)
+    rounds = tuple((max(1, round(n * share)), keep) for n, keep in ROUNDS)
+    return max(2, round(CANDIDATES * share)), rounds
 
 
 def check_rounds(rounds: Sequence[tuple[int, int]]) -> None:
@@ -67,7 +80,11 @@ def _init(model_path: str, env_kwargs: dict[str, Any]) -> None:
     # the candidates) come out the same in one process as in several.
     _WORKER["threads"] = th.get_num_threads()
     th.set_num_threads(1)
-    _WORKER["model"] = load_toss_model(model_path)
+    model = load_toss_model(model_path)
+    for net in (model.q_net, model.q_net_target):
+        if getattr(net, "playbook", None) is not None:
+            net.playbook.fill_(-1)  # the candidates are the model's own choices, not a book's
+    _WORKER["model"] = model
     _WORKER["env"] = TossEnv(**env_kwargs)
 
 
@@ -83,14 +100,14 @@ def _close() -> None:
 
 def choose(job: tuple[tuple[int, int], str, int, tuple]) -> tuple[Any, ...]:
     """One combination's halving: (slot, pattern name, log rows, chosen 0-based bins)."""
-    slot, name, seed, rounds = job
+    slot, name, seed, rounds, n_candidates = job
     model, env = _WORKER["model"], _WORKER["env"]
     start = np.asarray(model.q_net.action_start)
     index = ALL_CPATTERNS.index(parse_cpattern(name))
     env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
     options = {"slot": slot, "cpattern": name}
     candidates: dict[tuple[int, ...], list[bool]] = {}
-    for _ in range(CANDIDATES):
+    for _ in range(n_candidates):
         obs, _ = env.reset(options=options)
         action, _ = model.predict(obs, deterministic=True)
         candidates.setdefault(tuple(int(v) for v in action), [])
@@ -117,6 +134,7 @@ def build_playbook(
     seed: int,
     n_jobs: int = 1,
     rounds: Sequence[tuple[int, int]] = ROUNDS,
+    candidates: int = CANDIDATES,
     on_done: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, list[tuple]]:
     """The playbook of a saved model: (rows * cols, :data:`MOST_BESIDE`, n_branches) 0-based
@@ -128,18 +146,21 @@ def build_playbook(
     :param seed: base seed; each combination's scenes and grasps follow from it alone
     :param n_jobs: worker processes
     :param rounds: see :data:`ROUNDS`
+    :param candidates: deterministic tosses that make the candidates (:data:`CANDIDATES`)
     :param on_done: called with (combinations done, all) after each
     """
     check_rounds(rounds)
+    if candidates < 1:
+        raise UsageError(f"playbook candidates={candidates}: must be at least 1")
     kwargs = {
         **env_kwargs,
         "fill": FILL,
         "neighbours": True,
         "observe_neighbours": True,
         # Long enough for every candidate of a round in one scene.
-        "episode_length": CANDIDATES + 1,
+        "episode_length": candidates + 1,
     }
-    jobs = [(slot, p.name, seed, tuple(rounds)) for slot, p in combinations()]
+    jobs = [(slot, p.name, seed, tuple(rounds), candidates) for slot, p in combinations()]
     book = np.full((ROWS * COLS, MOST_BESIDE, len(ACTION_NVEC)), -1, dtype=np.int64)
     log: list[tuple] = []
 

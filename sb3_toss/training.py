@@ -97,7 +97,6 @@ _BOOLS = (
     "aimed_training",
     "crowd_value",
     "crowd_touch",
-    "crowd_playbook",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -133,6 +132,8 @@ def _check_types(config: TrainConfig) -> None:
             raise bad(name, "a string")
     if config.action_features is not None and not isinstance(config.action_features, str):
         raise bad("action_features", "a name of action features or null")
+    if config.crowd_playbook is not None and not isinstance(config.crowd_playbook, bool):
+        raise bad("crowd_playbook", "true, false or null")
     if config.cpattern is not None and not isinstance(config.cpattern, str):
         raise bad("cpattern", "a C-pattern label or null")
     for name in _BOOLS:
@@ -258,8 +259,9 @@ class TrainConfig:
     :param crowd_playbook: after the crowd stage has trained the ranker, build a playbook:
         for every slot and number of boxes beside it, the one toss among the model's own
         that landed most often among such boxes (``sb3_toss.envs.playbook``, about 12,600
-        more tosses). The model then tosses the playbook's action wherever a box stands
-        beside the slot
+        more tosses after a crowd stage of 6,000 or more, proportionally fewer after a
+        shorter one). The model then tosses the playbook's action wherever a box stands
+        beside the slot. ``None`` (default): built whenever a crowd stage trains the ranker
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -307,7 +309,7 @@ class TrainConfig:
     crowd_value: bool = True
     crowd_touch: bool = False
     crowd_pick: str = "ranker"
-    crowd_playbook: bool = False
+    crowd_playbook: bool | None = None
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -401,7 +403,9 @@ class TrainConfig:
             raise UsageError(f"crowd_pick={self.crowd_pick!r}: expected one of {CROWD_PICKS}")
         if self.crowd_pick == "touch" and not self.crowd_touch:
             raise UsageError("crowd_pick='touch' needs the touch head: crowd_touch=true")
-        if self.crowd_playbook and (self.n_crowd_episodes == 0 or self.crowd_pick != "ranker"):
+        if self.crowd_playbook is True and (
+            self.n_crowd_episodes == 0 or self.crowd_pick != "ranker"
+        ):
             raise UsageError(
                 "crowd_playbook=true is built by the crowd stage: it needs crowd_episodes > 0 "
                 "(or its default) and crowd_pick='ranker'"
@@ -494,6 +498,14 @@ class TrainConfig:
         if self.crowd_pick == "touch":  # the ranker would never be asked
             return 0
         return max(1, round(CROWD_SHARE * self.episodes))
+
+    @property
+    def playbook(self) -> bool:
+        """Whether the run builds a crowd playbook (``crowd_playbook`` resolved: by default
+        whenever a crowd stage trains the ranker)."""
+        if self.crowd_playbook is not None:
+            return self.crowd_playbook
+        return self.n_crowd_episodes > 0 and self.crowd_pick == "ranker"
 
     @property
     def crowd(self) -> bool:
@@ -626,7 +638,7 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
                 kwargs["crowd"]["touch"] = True
             if config.crowd_pick != "ranker":
                 kwargs["crowd"]["pick"] = config.crowd_pick
-            if config.crowd_playbook:
+            if config.playbook:
                 from sb3_toss.envs.scene import COLS, ROWS
 
                 kwargs["crowd"]["playbook"] = [ROWS, COLS]
@@ -814,14 +826,13 @@ def _close(env) -> None:
     env.close()
 
 
-def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool):
-    """The end of the crowd stage with ``crowd_playbook``: the playbook of the model the crowd
-    stage saved (its ranker's choices are the candidates), written into ``model.zip`` and
-    its log into ``playbook.csv``."""
+def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, model) -> None:
+    """The end of the crowd stage with a playbook: the playbook of the model the crowd stage
+    saved (its ranker's choices are the candidates), put into ``model`` and written into
+    ``model.zip``, its log into ``playbook.csv``."""
     import pandas as pd
 
-    from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook, combinations
-    from sb3_toss.models import load_toss_model
+    from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook, combinations, scaled
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
     bar = None
@@ -835,21 +846,25 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool):
             bar.update(1)
 
     try:
+        candidates, rounds = scaled(config.stage_timesteps("crowd"))
         book, log = build_playbook(
-            str(run_dir / "model.zip"), kwargs, config.seed, config.n_envs, on_done=on_done
+            str(run_dir / "model.zip"),
+            kwargs,
+            config.seed,
+            config.n_envs,
+            rounds=rounds,
+            candidates=candidates,
+            on_done=on_done,
         )
     finally:
         if bar is not None:
             bar.close()
-    model = load_toss_model(run_dir / "model.zip")
-    model.buffer_size = config.buffer_size  # as saved by the main stage
     import torch as th
 
     for net in (model.q_net, model.q_net_target):
         net.playbook.copy_(th.as_tensor(book))
     pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / "playbook.csv", index=False)
     model.save(run_dir / "model.zip")
-    return model
 
 
 def check_new_run(run_dir: str | Path) -> None:
@@ -949,9 +964,9 @@ def train(
             # The crowd stage's model is the run's: acting, it explores no more.
             model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
-            if stage == "crowd" and config.crowd_playbook:
+            if stage == "crowd" and config.playbook:
                 # Before the stage counts as finished: a resume builds it again.
-                model = _playbook_stage(config, run_dir, progress_bar)
+                _playbook_stage(config, run_dir, progress_bar, model)
             # The checkpoint now points at the start of the next stage (or the end).
             checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
         finally:

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import torch as th
 
-from sb3_toss.envs.playbook import build_playbook, check_rounds, combinations
+from sb3_toss.envs.playbook import ROUNDS, build_playbook, check_rounds, combinations, scaled
 from sb3_toss.envs.toss_env import TossEnv, draw_grasp, make_observation
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
@@ -84,6 +84,29 @@ def test_playbook_needs_the_crowd_stage():
         TrainConfig(crowd_playbook=True, crowd_episodes=0)
     with pytest.raises(UsageError, match="crowd_playbook=true"):
         TrainConfig(crowd_playbook=True, crowd_pick="touch", crowd_touch=True)
+
+
+def test_by_default_every_crowd_stage_that_trains_the_ranker_builds_a_playbook():
+    assert TrainConfig().crowd_playbook is None and TrainConfig().playbook
+    assert TrainConfig(episodes=20).playbook  # 4 crowd episodes
+    assert not TrainConfig(crowd_playbook=False).playbook
+    # No crowd stage, or no ranker to build on: none, and no error.
+    assert not TrainConfig(crowd_episodes=0).playbook
+    assert not TrainConfig(paper_state=True).playbook
+    assert not TrainConfig(head="critic").playbook
+    assert not TrainConfig(crowd_touch=True, crowd_pick="touch").playbook
+
+
+def test_a_shorter_crowd_stage_builds_a_proportionally_smaller_playbook():
+    # The protocol's 200 crowd episodes of 30 tosses, and more: the full halving.
+    assert scaled(6000) == (32, ROUNDS) == (32, ((4, 8), (8, 3), (16, 1)))
+    assert scaled(60_000) == scaled(6000)
+    # Half: 16 candidates, 2 / 4 / 8 scenes (the same candidates kept).
+    assert scaled(3000) == (16, ((2, 8), (4, 3), (8, 1)))
+    # README's first command, 4 crowd episodes: a share of 0.02 rounds every size down to
+    # its floor, two candidates and one scene a round.
+    assert scaled(120) == (2, ((1, 8), (1, 3), (1, 1)))
+    assert scaled(0) == (2, ((1, 8), (1, 3), (1, 1)))
 
 
 @pytest.mark.slow

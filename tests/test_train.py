@@ -16,8 +16,15 @@ from sb3_toss import BranchingDQN
 from sb3_toss.reward import RewardConfig
 from sb3_toss.training import TrainConfig, train
 
+# No crowd playbook: even scaled down to this budget it adds seconds to every run here;
+# tests/test_playbook.py trains with one.
 TINY = TrainConfig(
-    episodes=2, prior_episodes=1, episode_length=10, learning_starts=5, checkpoint_every=0
+    episodes=2,
+    prior_episodes=1,
+    episode_length=10,
+    learning_starts=5,
+    checkpoint_every=0,
+    crowd_playbook=False,
 )
 
 
@@ -92,7 +99,7 @@ def test_config_round_trip(tmp_path):
         ({"seed": -1}, "seed=-1 must be 0 to 2\\*\\*32 - 1"),
         ({"crowd_pick": "best"}, "crowd_pick='best': expected one of"),
         ({"crowd_pick": "touch"}, "crowd_pick='touch' needs the touch head"),
-        ({"crowd_playbook": "yes"}, "crowd_playbook='yes' must be true or false"),
+        ({"crowd_playbook": "yes"}, "crowd_playbook='yes' must be true, false or null"),
         ({"train_while_stepping": 1}, "train_while_stepping=1 must be true or false"),
         ({"head": "critic", "crowd_episodes": 5}, "crowd_episodes=5 needs head='landing'"),
         ({"paper_state": True, "crowd_episodes": 5}, "crowd_episodes=5 needs paper_state=False"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from dataclasses import replace
@@ -165,7 +166,11 @@ def _config(args: argparse.Namespace):
         run_dir = Path(args.resume)
         if not run_dir.is_dir():
             raise UsageError(f"--resume '{run_dir}': no such run folder")
-        return TrainConfig.load(run_dir / "config.json"), run_dir
+        config = TrainConfig.load(run_dir / "config.json")
+        if "crowd_playbook" not in json.loads((run_dir / "config.json").read_text()):
+            # A run from before the playbook: it continues as it was trained, without one.
+            config = replace(config, crowd_playbook=False)
+        return config, run_dir
     config = TrainConfig.load(args.config) if args.config else TrainConfig()
     changes = {}
     if args.object is not None:
@@ -265,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
     if config.n_crowd_episodes:
         stages += f" + {config.n_crowd_episodes} crowd"
     stages += f" episodes x {config.episode_length} tosses"
-    if config.crowd_playbook:
+    if config.playbook:
         stages += ", then the crowd playbook"
     print(
         f"training {config.label}: {stages}, {config.n_envs} env(s), seed {config.seed} "
