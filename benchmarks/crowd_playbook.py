@@ -33,11 +33,13 @@ from sb3_toss.patterns import ALL_CPATTERNS
 
 
 def with_playbook(model, book: np.ndarray):
-    """A copy of a crowd model that acts on ``book`` (all -1: on none, the ranker alone)."""
+    """A copy of a crowd model that acts on ``book`` (all -1: on none, the ranker alone); it
+    saves and loads with it, as a model trained with the playbook does."""
     other = copy.deepcopy(model)
     for net in (other.q_net, other.q_net_target):
         net.crowd = {**net.crowd, "playbook": [ROWS, COLS]}
         net.register_buffer("playbook", th.as_tensor(book))
+    other.policy_kwargs["crowd"] = {**other.policy_kwargs["crowd"], "playbook": [ROWS, COLS]}
     return other
 
 
@@ -48,6 +50,13 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=30, help="tosses per C-pattern")
     parser.add_argument("--n-jobs", type=int, default=2, help="processes building the playbook")
     parser.add_argument("--seed", type=int, default=0, help="pt-table's --seed and the build's")
+    parser.add_argument(
+        "--save",
+        default=None,
+        metavar="ZIP",
+        help="also save the model with its playbook (with the run's --seed: what training "
+        "with the playbook makes of the same crowd stage)",
+    )
     args = parser.parse_args()
     try:
         if args.trials < 1 or args.n_jobs < 1:
@@ -64,6 +73,9 @@ def main() -> None:
     tosses = sum(row[4] for row in log)
     print(f"playbook: {len(log)} candidates, {tosses} tosses, {built:.0f} s ({args.n_jobs} jobs)")
     # A model trained with a playbook (today's default) is scored without it as the ranker.
+    if args.save:
+        with_playbook(model, book).save(args.save)
+        print(f"model with its playbook: {args.save}")
     rows = {
         "ranker": with_playbook(model, np.full_like(book, -1)),
         "playbook": with_playbook(model, book),
