@@ -24,6 +24,7 @@ import numpy as np
 import torch as th
 from online_learners import pt_table
 
+from sb3_toss.commands.pt_table import check_output
 from sb3_toss.envs.playbook import ROUNDS, build_playbook
 from sb3_toss.envs.scene import COLS, ROWS
 from sb3_toss.errors import UsageError
@@ -61,6 +62,7 @@ def main() -> None:
     try:
         if args.trials < 1 or args.n_jobs < 1:
             raise UsageError(f"--trials {args.trials}, --n-jobs {args.n_jobs}: must be >= 1")
+        check_output(args.save, "--save", suffixes=(".zip",))
         obj = get_object(args.object)
         model = load_toss_model(args.model)
         if getattr(model.q_net, "crowd", None) is None:
@@ -72,10 +74,10 @@ def main() -> None:
     built = time.time() - t0
     tosses = sum(row[4] for row in log)
     print(f"playbook: {len(log)} candidates, {tosses} tosses, {built:.0f} s ({args.n_jobs} jobs)")
-    # A model trained with a playbook (today's default) is scored without it as the ranker.
     if args.save:
         with_playbook(model, book).save(args.save)
         print(f"model with its playbook: {args.save}")
+    # A model trained with a playbook (today's default) is scored without it as the ranker.
     rows = {
         "ranker": with_playbook(model, np.full_like(book, -1)),
         "playbook": with_playbook(model, book),

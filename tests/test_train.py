@@ -466,6 +466,26 @@ def test_train_flags_set_the_learner(argv, expected, tmp_path):
         assert config.branch_exploration == "joint" and config.exploration_fraction == 1.0
 
 
+def test_a_run_from_before_the_playbook_resumes_without_one(tmp_path):
+    import json
+
+    from sb3_toss.cli import build_parser
+    from sb3_toss.commands.train import _config
+
+    def resumed(data):
+        (tmp_path / "config.json").write_text(json.dumps(data))
+        return _config(build_parser().parse_args(["train", "--resume", str(tmp_path)]))[0]
+
+    data = TrainConfig().to_dict()
+    assert resumed(data).playbook  # saved today: null, so built by the crowd stage
+    del data["crowd_playbook"]  # saved before the field: trained, and resumed, without one
+    assert resumed(data).crowd_playbook is False and not resumed(data).playbook
+    # A config file for a new run takes today's default whatever it omits.
+    (tmp_path / "new.json").write_text(json.dumps(data))
+    argv = ["train", "--config", str(tmp_path / "new.json"), "--run-dir", str(tmp_path / "r")]
+    assert _config(build_parser().parse_args(argv))[0].playbook
+
+
 @pytest.mark.slow
 def test_sigkilled_run_resumes_with_every_toss_logged_once(tmp_path, run_cli):
     """SIGKILL four times, --resume each time: the log holds every toss of the three stages
