@@ -124,6 +124,48 @@ def test_torchscript_keeps_the_crowd_ranker(tmp_path, run_cli, value):
     assert (alone[5:] != actions[5:]).any()
 
 
+def test_torchscript_keeps_the_crowd_playbook(tmp_path, run_cli):
+    """The default model's playbook (here random bins): the exported policy tosses its
+    entries where boxes stand beside a slot centre, as the model does."""
+    from sb3_toss.envs.toss_env import draw_grasp, make_observation
+
+    env = TossEnv(observe_neighbours=True)
+    kwargs = {**HEADS["landing"], "crowd": {"k": 8, "value": True, "playbook": [4, 5]}}
+    model = BranchingDQN(
+        "MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0,
+        replay_buffer_class=LandingReplayBuffer,
+    )  # fmt: skip
+    gen = th.Generator().manual_seed(2)
+    nvec = th.as_tensor(model.action_space.nvec)
+    book = (th.rand(20, 4, 6, generator=gen) * nvec).long()
+    for net in (model.q_net, model.q_net_target):
+        net.playbook.copy_(book)
+        net.crowd_ready.fill_(True)
+    model.save(tmp_path / "m.zip")
+    result = run_cli("export", tmp_path / "m.zip", "--format", "torchscript")
+    assert result.returncode == 0, result.stderr
+    exported = th.jit.load(str(tmp_path / "m.pt"))
+    obj, rng = get_object("O1"), np.random.default_rng(3)
+    obs = []
+    for _ in range(24):
+        occupancy = rng.random((4, 5)) < 0.5
+        slot = (int(rng.integers(4)), int(rng.integers(5)))
+        occupancy[slot] = False
+        grasp = draw_grasp(obj, rng)
+        obs.append(make_observation(grasp, obj, env.world.grid, slot, False, occupancy))
+    obs = np.stack(obs)
+    env.close()
+    actions, _ = model.predict(obs, deterministic=True)
+    with th.no_grad():
+        got, _ = exported(th.as_tensor(obs))
+        entry = model.q_net.playbook_entry(th.as_tensor(obs))
+    np.testing.assert_array_equal(got.numpy(), actions)
+    acts = (entry >= 0).all(dim=1).numpy()
+    assert 0 < acts.sum() < len(obs)  # some slots have a box beside them, some not
+    start = model.q_net.action_start.numpy()
+    np.testing.assert_array_equal(actions[acts], entry.numpy()[acts] + start)
+
+
 @pytest.mark.parametrize(
     "head",
     ["branching", "dueling", pytest.param("sequential", marks=pytest.mark.slow),
