@@ -98,8 +98,9 @@ def _close() -> None:
     _WORKER.clear()
 
 
-def choose(job: tuple[tuple[int, int], str, int, tuple]) -> tuple[Any, ...]:
-    """One combination's halving: (slot, pattern name, log rows, chosen 0-based bins)."""
+def choose(job: tuple[tuple[int, int], str, int, tuple, int]) -> tuple[Any, ...]:
+    """One combination's halving, for a job (slot, pattern name, seed, rounds, candidates):
+    (slot, pattern name, log rows, chosen 0-based bins)."""
     slot, name, seed, rounds, n_candidates = job
     model, env = _WORKER["model"], _WORKER["env"]
     start = np.asarray(model.q_net.action_start)
