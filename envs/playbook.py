@@ -26,6 +26,9 @@ from .toss_env import ACTION_NVEC
 
 #: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept)
 ROUNDS = ((4, 8), (8, 3), (16, 1))
+#: A longer last round: a better choice (``benchmarks/playbook_rounds.py``) at about 6,000
+#: more tosses, more than a training run's 15 minutes leave room for (``playbook_rounds``)
+LONG_ROUNDS = ((4, 8), (8, 3), (48, 1))
 #: Deterministic tosses of the model that make the candidates (distinct ones are kept)
 CANDIDATES = 32
 #: Crowd-stage tosses from which a run builds the full playbook (the protocol's 200 crowd
@@ -50,13 +53,15 @@ def combinations(rows: int = ROWS, cols: int = COLS) -> list[tuple[tuple[int, in
     return out
 
 
-def scaled(crowd_tosses: int) -> tuple[int, tuple[tuple[int, int], ...]]:
+def scaled(
+    crowd_tosses: int, rounds: Sequence[tuple[int, int]] = ROUNDS
+) -> tuple[int, tuple[tuple[int, int], ...]]:
     """(candidates, rounds) for a run whose crowd stage tossed ``crowd_tosses`` times: the
-    full :data:`CANDIDATES` and :data:`ROUNDS` from :data:`FULL_AT` on, else each scaled by
+    full :data:`CANDIDATES` and ``rounds`` from :data:`FULL_AT` on, else each scaled by
     the share (at least two candidates and one scene a round), so that a short run builds
     a short playbook."""
     share = min(1.0, max(0, crowd_tosses) / FULL_AT)
-    rounds = tuple((max(1, round(n * share)), keep) for n, keep in ROUNDS)
+    rounds = tuple((max(1, round(n * share)), keep) for n, keep in rounds)
     return max(2, round(CANDIDATES * share)), rounds
 
 
@@ -98,20 +103,34 @@ def _close() -> None:
     _WORKER.clear()
 
 
+def model_candidates(
+    slot: tuple[int, int], name: str, seed: int, n_candidates: int
+) -> list[tuple[int, ...]]:
+    """A worker's model's distinct deterministic tosses at ``slot`` in ``n_candidates``
+    scenes of C-pattern ``name``, in the order first tossed; the scenes follow from
+    (``seed``, slot, pattern) alone, and the worker's env goes on from them."""
+    model, env = _WORKER["model"], _WORKER["env"]
+    index = ALL_CPATTERNS.index(parse_cpattern(name))
+    env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
+    options = {"slot": slot, "cpattern": name}
+    seen: dict[tuple[int, ...], None] = {}
+    for _ in range(n_candidates):
+        obs, _ = env.reset(options=options)
+        action, _ = model.predict(obs, deterministic=True)
+        seen.setdefault(tuple(int(v) for v in action), None)
+    return list(seen)
+
+
 def choose(job: tuple[tuple[int, int], str, int, tuple, int]) -> tuple[Any, ...]:
     """One combination's halving, for a job (slot, pattern name, seed, rounds, candidates):
     (slot, pattern name, log rows, chosen 0-based bins)."""
     slot, name, seed, rounds, n_candidates = job
     model, env = _WORKER["model"], _WORKER["env"]
     start = np.asarray(model.q_net.action_start)
-    index = ALL_CPATTERNS.index(parse_cpattern(name))
-    env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
     options = {"slot": slot, "cpattern": name}
-    candidates: dict[tuple[int, ...], list[bool]] = {}
-    for _ in range(n_candidates):
-        obs, _ = env.reset(options=options)
-        action, _ = model.predict(obs, deterministic=True)
-        candidates.setdefault(tuple(int(v) for v in action), [])
+    candidates: dict[tuple[int, ...], list[bool]] = {
+        a: [] for a in model_candidates(slot, name, seed, n_candidates)
+    }
     alive = list(candidates)
     for n_scenes, keep in rounds:
         for _ in range(n_scenes):

@@ -134,6 +134,19 @@ def _check_types(config: TrainConfig) -> None:
         raise bad("action_features", "a name of action features or null")
     if config.crowd_playbook is not None and not isinstance(config.crowd_playbook, bool):
         raise bad("crowd_playbook", "true, false or null")
+    rounds = config.playbook_rounds
+    if rounds is not None and (
+        not isinstance(rounds, (list, tuple))
+        or not rounds
+        or not all(
+            isinstance(r, (list, tuple)) and len(r) == 2 and all(_is_int(v) and v > 0 for v in r)
+            for r in rounds
+        )
+        or rounds[-1][1] != 1
+    ):
+        raise bad(
+            "playbook_rounds", "null or [[scenes, kept], ...] of positive sizes ending in 1 kept"
+        )
     if config.cpattern is not None and not isinstance(config.cpattern, str):
         raise bad("cpattern", "a C-pattern label or null")
     for name in _BOOLS:
@@ -262,6 +275,10 @@ class TrainConfig:
         more tosses after a crowd stage of 6,000 or more, proportionally fewer after a
         shorter one). The model then tosses the playbook's action wherever a box stands
         beside the slot. ``None`` (default): built whenever a crowd stage trains the ranker
+    :param playbook_rounds: the playbook's successive halving, ``[[scenes, kept], ...]``
+        ending in one kept (``None``: ``sb3_toss.envs.playbook.ROUNDS``; ``LONG_ROUNDS``,
+        ``[[4, 8], [8, 3], [48, 1]]``, chooses better at about 6,000 more tosses, which do
+        not fit 15 minutes on two cores)
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -310,6 +327,7 @@ class TrainConfig:
     crowd_touch: bool = False
     crowd_pick: str = "ranker"
     crowd_playbook: bool | None = None
+    playbook_rounds: tuple[tuple[int, int], ...] | None = None
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -322,6 +340,9 @@ class TrainConfig:
         else:
             get_object(self.object_name)
         object.__setattr__(self, "net_arch", tuple(int(v) for v in self.net_arch))
+        if self.playbook_rounds is not None:
+            rounds = tuple((int(n), int(keep)) for n, keep in self.playbook_rounds)
+            object.__setattr__(self, "playbook_rounds", rounds)
         if self.cpattern is not None:
             from sb3_toss.patterns import parse_cpattern
 
@@ -409,6 +430,11 @@ class TrainConfig:
             raise UsageError(
                 "crowd_playbook=true is built by the crowd stage: it needs crowd_episodes > 0 "
                 "(or its default) and crowd_pick='ranker'"
+            )
+        if self.playbook_rounds is not None and not self.playbook:
+            raise UsageError(
+                "playbook_rounds sets the crowd playbook's halving: the run builds no playbook "
+                "(it needs a crowd stage that trains the ranker, and crowd_playbook not false)"
             )
         if self.crowd_episodes or self.crowd_pick == "touch":
             what = "crowd_pick='touch'" if self.crowd_pick == "touch" else "crowd_episodes"
@@ -532,6 +558,8 @@ class TrainConfig:
         data["reward"] = self.reward.to_dict()
         data["net_arch"] = list(self.net_arch)
         data["size_mm"] = list(self.size_mm) if self.size_mm is not None else None
+        if self.playbook_rounds is not None:
+            data["playbook_rounds"] = [list(r) for r in self.playbook_rounds]
         return data
 
     @classmethod
@@ -832,7 +860,7 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mode
     ``model.zip``, its log into ``playbook.csv``."""
     import pandas as pd
 
-    from sb3_toss.envs.playbook import LOG_COLUMNS, build_playbook, combinations, scaled
+    from sb3_toss.envs.playbook import LOG_COLUMNS, ROUNDS, build_playbook, combinations, scaled
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
     bar = None
@@ -846,7 +874,9 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mode
             bar.update(1)
 
     try:
-        candidates, rounds = scaled(config.stage_timesteps("crowd"))
+        candidates, rounds = scaled(
+            config.stage_timesteps("crowd"), config.playbook_rounds or ROUNDS
+        )
         book, log = build_playbook(
             str(run_dir / "model.zip"),
             kwargs,

@@ -7,7 +7,14 @@ import pandas as pd
 import pytest
 import torch as th
 
-from sb3_toss.envs.playbook import ROUNDS, build_playbook, check_rounds, combinations, scaled
+from sb3_toss.envs.playbook import (
+    LONG_ROUNDS,
+    ROUNDS,
+    build_playbook,
+    check_rounds,
+    combinations,
+    scaled,
+)
 from sb3_toss.envs.toss_env import TossEnv, draw_grasp, make_observation
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
@@ -107,13 +114,34 @@ def test_a_shorter_crowd_stage_builds_a_proportionally_smaller_playbook():
     # its floor, two candidates and one scene a round.
     assert scaled(120) == (2, ((1, 8), (1, 3), (1, 1)))
     assert scaled(0) == (2, ((1, 8), (1, 3), (1, 1)))
+    # The longer last round scales the same way: 48 scenes in full, 24 at half, 1 at least.
+    assert scaled(6000, LONG_ROUNDS) == (32, ((4, 8), (8, 3), (48, 1)))
+    assert scaled(3000, LONG_ROUNDS) == (16, ((2, 8), (4, 3), (24, 1)))
+    assert scaled(120, LONG_ROUNDS) == scaled(120)
+
+
+def test_playbook_rounds_are_checked_saved_and_need_a_playbook(tmp_path):
+    config = TrainConfig(playbook_rounds=[[4, 8], [8, 3], [48, 1]])
+    assert config.playbook_rounds == LONG_ROUNDS
+    config.save(tmp_path / "config.json")
+    assert TrainConfig.load(tmp_path / "config.json") == config
+    assert TrainConfig().playbook_rounds is None  # ROUNDS
+    for bad in ([[4, 8]], [[0, 1]], [[4, 1.5]], [], "4,1", [[4, 8, 1]], [[True, 1]]):
+        with pytest.raises(UsageError, match=r"playbook_rounds=.* must be null or \[\["):
+            TrainConfig(playbook_rounds=bad)
+    with pytest.raises(UsageError, match="builds no playbook"):
+        TrainConfig(playbook_rounds=[[2, 1]], crowd_playbook=False)
+    with pytest.raises(UsageError, match="builds no playbook"):
+        TrainConfig(playbook_rounds=[[2, 1]], crowd_episodes=0)
 
 
 @pytest.mark.slow
 def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_path):
     # The run's budget as test_train's TINY, with two workers.
     tiny = {"episodes": 2, "prior_episodes": 1, "episode_length": 10, "learning_starts": 5}
-    config = TrainConfig(**tiny, checkpoint_every=0, crowd_playbook=True, n_envs=2)
+    config = TrainConfig(
+        **tiny, checkpoint_every=0, crowd_playbook=True, n_envs=2, playbook_rounds=[[1, 2], [1, 1]]
+    )
     model = train(config, tmp_path, progress_bar=False)
     book = model.q_net.playbook.numpy().reshape(4, 5, 4, 6)
     log = pd.read_csv(tmp_path / "playbook.csv")
@@ -125,8 +153,9 @@ def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_
     assert {tuple(map(int, a.split())) for a in chosen["action"]} == {
         tuple(book[1, 2, n]) for n in range(4)
     }
-    # The halving kept the candidate that landed most often in the last round it was in.
-    assert (chosen["tosses"] == chosen["tosses"].max()).all()
+    # The halving kept the candidate that landed most often in the last round it was in, in
+    # the run's two rounds of one scene each: two tosses for the winner, one or two for others.
+    assert (chosen["tosses"] == 2).all() and log["tosses"].max() == 2
     # One worker builds what two build (a short halving, to keep the test short).
     kwargs = {"object_name": "O1", "arm": "hand"}
     path = str(tmp_path / "model.zip")
