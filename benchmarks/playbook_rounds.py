@@ -51,7 +51,7 @@ def parse_schedule(text: str, candidates: int) -> tuple[int, tuple[tuple[int, in
 def score(job: tuple) -> tuple[list[float], list[int]]:
     """One combination: each schedule's winner's held-out rate and the schedule's tosses."""
     slot, name, seed, schedules, held_out = job
-    env = playbook._WORKER["env"]
+    env = playbook.worker_env()
     index = ALL_CPATTERNS.index(parse_cpattern(name))
     options = {"slot": slot, "cpattern": name}
     # Fewer of the model's tosses are the first of the same scenes: a subset of the candidates.
@@ -122,7 +122,9 @@ def main() -> None:
         (slot, p.name, args.seed, schedules, args.held_out) for slot, p in playbook.combinations()
     ]
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(args.n_jobs, initializer=playbook._init, initargs=(args.model, kwargs)) as pool:
+    with ctx.Pool(
+        args.n_jobs, initializer=playbook.init_worker, initargs=(args.model, kwargs)
+    ) as pool:
         results = list(pool.imap(score, jobs))
     rates = np.array([r for r, _ in results])
     costs = np.array([c for _, c in results]).sum(axis=0)

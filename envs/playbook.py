@@ -74,7 +74,8 @@ def check_rounds(rounds: Sequence[tuple[int, int]]) -> None:
 _WORKER: dict[str, Any] = {}
 
 
-def _init(model_path: str, env_kwargs: dict[str, Any]) -> None:
+def init_worker(model_path: str, env_kwargs: dict[str, Any]) -> None:
+    """Load a worker process's model (its playbook set aside) and ``TossEnv``."""
     import torch as th
 
     from sb3_toss.models import load_toss_model
@@ -119,6 +120,11 @@ def model_candidates(
         action, _ = model.predict(obs, deterministic=True)
         seen.setdefault(tuple(int(v) for v in action), None)
     return list(seen)
+
+
+def worker_env():
+    """The ``TossEnv`` of this worker process (:func:`init_worker`)."""
+    return _WORKER["env"]
 
 
 def choose(job: tuple[tuple[int, int], str, int, tuple, int]) -> tuple[Any, ...]:
@@ -192,13 +198,13 @@ def build_playbook(
                 on_done(done, len(jobs))
 
     if n_jobs == 1:
-        _init(model_path, kwargs)
+        init_worker(model_path, kwargs)
         try:
             take(choose(job) for job in jobs)
         finally:
             _close()
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(n_jobs, initializer=_init, initargs=(model_path, kwargs)) as pool:
+        with ctx.Pool(n_jobs, initializer=init_worker, initargs=(model_path, kwargs)) as pool:
             take(pool.imap(choose, jobs))
     return book, log
