@@ -111,13 +111,8 @@ def main() -> None:
             raise UsageError(f"{args.model}: not a crowd model (train it with a crowd stage)")
     except UsageError as err:
         parser.exit(2, f"playbook_rounds.py: {err}\n")
-    kwargs = {
-        "object_name": obj.name,
-        "fill": playbook.FILL,
-        "neighbours": True,
-        "observe_neighbours": True,
-        "episode_length": 2,  # every toss starts from its own seeded reset
-    }
+    # Every toss starts from its own seeded reset.
+    kwargs = playbook.scene_kwargs({"object_name": obj.name}, episode_length=2)
     jobs = [
         (slot, p.name, args.seed, schedules, args.held_out) for slot, p in playbook.combinations()
     ]

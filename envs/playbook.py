@@ -71,6 +71,18 @@ def check_rounds(rounds: Sequence[tuple[int, int]]) -> None:
         raise UsageError(f"playbook rounds {list(rounds)}: positive sizes ending in 1 kept")
 
 
+def scene_kwargs(env_kwargs: dict[str, Any], episode_length: int) -> dict[str, Any]:
+    """``TossEnv`` arguments of the playbook's scenes for a box and arm's ``env_kwargs``:
+    boxes beside the slot, :data:`FILL` of the further slots filled, all of them seen."""
+    return {
+        **env_kwargs,
+        "fill": FILL,
+        "neighbours": True,
+        "observe_neighbours": True,
+        "episode_length": episode_length,
+    }
+
+
 _WORKER: dict[str, Any] = {}
 
 
@@ -178,14 +190,8 @@ def build_playbook(
     check_rounds(rounds)
     if candidates < 1:
         raise UsageError(f"playbook candidates={candidates}: must be at least 1")
-    kwargs = {
-        **env_kwargs,
-        "fill": FILL,
-        "neighbours": True,
-        "observe_neighbours": True,
-        # Long enough for every candidate of a round in one scene.
-        "episode_length": candidates + 1,
-    }
+    # Long enough for every candidate of a round in one scene.
+    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + 1)
     jobs = [(slot, p.name, seed, tuple(rounds), candidates) for slot, p in combinations()]
     book = np.full((ROWS * COLS, MOST_BESIDE, len(ACTION_NVEC)), -1, dtype=np.int64)
     log: list[tuple] = []

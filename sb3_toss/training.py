@@ -135,18 +135,22 @@ def _check_types(config: TrainConfig) -> None:
     if config.crowd_playbook is not None and not isinstance(config.crowd_playbook, bool):
         raise bad("crowd_playbook", "true, false or null")
     rounds = config.playbook_rounds
-    if rounds is not None and (
-        not isinstance(rounds, (list, tuple))
-        or not rounds
-        or not all(
-            isinstance(r, (list, tuple)) and len(r) == 2 and all(_is_int(v) and v > 0 for v in r)
-            for r in rounds
+    if rounds is not None:
+        from sb3_toss.envs.playbook import check_rounds
+
+        ok = isinstance(rounds, (list, tuple)) and all(
+            isinstance(r, (list, tuple)) and len(r) == 2 and all(map(_is_int, r)) for r in rounds
         )
-        or rounds[-1][1] != 1
-    ):
-        raise bad(
-            "playbook_rounds", "null or [[scenes, kept], ...] of positive sizes ending in 1 kept"
-        )
+        try:
+            if ok:
+                check_rounds(rounds)  # the playbook's own rule for its halving
+        except UsageError:
+            ok = False
+        if not ok:
+            raise bad(
+                "playbook_rounds",
+                "null or [[scenes, kept], ...] of positive sizes ending in 1 kept",
+            )
     if config.cpattern is not None and not isinstance(config.cpattern, str):
         raise bad("cpattern", "a C-pattern label or null")
     for name in _BOOLS:
