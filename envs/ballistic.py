@@ -54,18 +54,18 @@ _CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0, 0.0, -3.0])
 _SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0, 1.5, 1.0])
 
 
-def _angle_grid() -> tuple[np.ndarray, np.ndarray]:
+def _angle_grid(ranges_deg: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Joint angles of bin 0 and the step per bin (rad), factor by factor, from the env's own
-    bins-to-angles map."""
+    bins-to-angles map (over ``ranges_deg``, default the env's)."""
     from .toss_env import action_to_angles
 
     zero, one = np.zeros(6, np.int64), np.ones(6, np.int64)
-    lo = np.concatenate(action_to_angles(zero))
-    return lo, np.concatenate(action_to_angles(one)) - lo
+    lo = np.concatenate(action_to_angles(zero, ranges_deg))
+    return lo, np.concatenate(action_to_angles(one, ranges_deg)) - lo
 
 
-@functools.lru_cache(maxsize=1)
-def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+@functools.lru_cache(maxsize=2)
+def release_table(ranges_deg: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For every combination of release bins (joints 2-4, row-major): the grasp point's
     (s, z) in the swing plane, its Jacobian d(s, z)/d(q2, q3, q4), and the tool's signed tilt
     in the swing plane (towards the toss positive; it turns with q2 + q3 + q4 one to one)."""
@@ -73,7 +73,7 @@ def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     grids = np.meshgrid(*(np.arange(n) for n in ACTION_NVEC[3:]), indexing="ij")
     release_bins = np.stack([g.reshape(-1) for g in grids], axis=1)
-    lo, step = _angle_grid()
+    lo, step = _angle_grid(ranges_deg)
     q234 = lo[3:] + step[3:] * release_bins
     q1 = 0.0
     direction = Robot(None, (*ARM_BASE_XY, PEDESTAL_HEIGHT), math.pi).toss_direction(q1)
@@ -97,25 +97,30 @@ def release_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.column_stack([s, grasp[:, 2]]), jac, tilt
 
 
-def toss_features(bins: np.ndarray) -> np.ndarray:
-    """The ballistic features (:data:`FEATURES`, unscaled) of actions, shape (N, 6) -> (N, 10)."""
-    return TossFeatures(scaled=False)(th.as_tensor(np.asarray(bins))).numpy()
+def toss_features(bins: np.ndarray, ranges_deg: tuple | None = None) -> np.ndarray:
+    """The ballistic features (:data:`FEATURES`, unscaled) of actions, shape (N, 6) -> (N, 10),
+    on the env's action grid or the grid over ``ranges_deg``."""
+    module = TossFeatures(scaled=False, ranges_deg=ranges_deg)
+    return module(th.as_tensor(np.asarray(bins))).numpy()
 
 
 class TossFeatures(nn.Module):
     """:data:`FEATURES` of ``Toss-v0`` actions (0-based bins, any leading shape, last axis
     the six factors), scaled to about [-1, 1] unless ``scaled=False``. No parameters: the
-    tables are buffers rebuilt from the kinematics, not saved."""
+    tables are buffers rebuilt from the kinematics, not saved. ``ranges_deg``: another action
+    grid's ranges (comparisons of grids; a model always uses the env's)."""
 
-    def __init__(self, scaled: bool = True) -> None:
+    def __init__(self, scaled: bool = True, ranges_deg: tuple | None = None) -> None:
         super().__init__()
         from .toss_env import ACTION_NVEC
 
-        position, jac, tilt = release_table()
+        if ranges_deg is not None:
+            ranges_deg = tuple((float(lo), float(hi)) for lo, hi in ranges_deg)
+        position, jac, tilt = release_table(ranges_deg)
         self.register_buffer("position", th.as_tensor(position, dtype=th.float32), False)
         self.register_buffer("jac", th.as_tensor(jac, dtype=th.float32), False)
         self.register_buffer("tilt", th.as_tensor(tilt, dtype=th.float32), False)
-        lo, step = _angle_grid()
+        lo, step = _angle_grid(ranges_deg)
         self.register_buffer("lo", th.as_tensor(lo, dtype=th.float32), False)
         self.register_buffer("step", th.as_tensor(step, dtype=th.float32), False)
         strides = np.array([ACTION_NVEC[4] * ACTION_NVEC[5], ACTION_NVEC[5], 1])
@@ -234,6 +239,49 @@ class AimedStarts(nn.Module):
         score = self.penalty + th.where(miss < self.window, 0.0, 10.0 + miss)
         chosen = score.topk(min(k, score.shape[1]), dim=1, largest=False).indices
         return self.actions[chosen]
+
+
+def aimed_pool(
+    distance: float,
+    seed: int,
+    pool: int = 1 << 18,
+    window: float = 0.02,
+    tilt: float = math.radians(30.0),
+    ranges_deg: tuple | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The actions of a seeded random ``pool`` whose flight ends on a target ``distance``
+    (m) along the swing plane: released above the landing height and moving forward,
+    landing within ``window`` of it and arriving within ``tilt`` of upright; with the angle
+    of each one's arrival below the horizontal (degrees). ``ranges_deg``: another action
+    grid's (comparisons of grids).
+
+    :return: 0-based bins (m, 6) in the pool's order, and their descent angles (m,)
+    """
+    from .toss_env import ACTION_NVEC
+
+    rng = np.random.default_rng(seed)
+    bins = np.stack([rng.integers(0, k, int(pool)) for k in ACTION_NVEC], axis=1)
+    raw = toss_features(bins, ranges_deg)
+    col = {name: raw[:, i] for i, name in enumerate(FEATURES)}
+    aimed = (
+        (np.abs(col["land_s"] - distance) < window)
+        & (np.abs(col["land_tilt"]) < tilt)
+        & (col["speed_s"] > 0.0)
+        & (col["release_z"] > 0.0)
+    )
+    descent = np.degrees(np.arctan2(-col["impact_speed_z"][aimed], col["speed_s"][aimed]))
+    return bins[aimed], descent
+
+
+def steep_lobs(distance: float, n: int, seed: int, **kwargs) -> np.ndarray:
+    """The ``n`` actions of :func:`aimed_pool` (``kwargs``: its settings) that drop most
+    steeply onto ``distance``, steepest first. Between boxes a steep drop lands where a flat
+    toss meets a neighbour (``benchmarks/steep_lobs.py``).
+
+    :return: 0-based bins, shape (at most ``n``, 6)
+    """
+    bins, descent = aimed_pool(distance, seed, **kwargs)
+    return bins[np.argsort(-descent, kind="stable")[:n]]
 
 
 def aimed_starts_spec(obj, paper_state: bool = False, **kwargs) -> dict:

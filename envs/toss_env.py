@@ -22,16 +22,20 @@ from .scene import ARM_BASE_XY, Grid, World
 from .toss import execute_toss
 
 # Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
-# 2, 3, 4, then their release angles. Chosen with a ballistic sweep so that about half of
-# uniformly random actions land on the container area from a tool-down release.
+# 2, 3, 4, then their release angles. A ballistic sweep first chose ranges 30 degrees
+# narrower at each end (about half of random actions landing on the container area). They
+# held no steep lob to the far rows: a toss there arrived at most 78 degrees from
+# horizontal, too flat to drop between boxes. These wider ranges hold lobs up to 90 degrees
+# (a shoulder released past upright) and lifted a far-row slot walled in by boxes from 27%
+# to 70% (``benchmarks/steep_lobs.py``).
 ACTION_NVEC = (28, 22, 16, 21, 15, 18)
 ACTION_RANGES_DEG = (
-    (-160.0, -120.0),  # start, joint 2 (shoulder)
-    (40.0, 110.0),  # start, joint 3 (elbow)
-    (-60.0, 0.0),  # start, joint 4 (wrist 1)
-    (-120.0, -90.0),  # release, joint 2
-    (40.0, 90.0),  # release, joint 3
-    (-70.0, -20.0),  # release, joint 4
+    (-190.0, -90.0),  # start, joint 2 (shoulder)
+    (10.0, 140.0),  # start, joint 3 (elbow)
+    (-90.0, 30.0),  # start, joint 4 (wrist 1)
+    (-150.0, -60.0),  # release, joint 2
+    (10.0, 120.0),  # release, joint 3
+    (-100.0, 10.0),  # release, joint 4
 )
 PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slot
 #: The eight cells around the target (rows, columns from it) that ``observe_neighbours``
@@ -50,15 +54,19 @@ def observes_neighbours(model: Any) -> bool:
     return getattr(space, "shape", None) == OBS_SHAPES["neighbours"]
 
 
-def action_to_angles(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bins -> (start angles, release angles) of joints 2-4 in radians."""
+def action_to_angles(
+    action: np.ndarray, ranges_deg: tuple[tuple[float, float], ...] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bins -> (start angles, release angles) of joints 2-4 in radians, on the grid over
+    ``ranges_deg`` (default :data:`ACTION_RANGES_DEG`; another grid for comparisons)."""
     a = np.asarray(action, dtype=np.int64).reshape(-1)
     if a.shape != (6,) or np.any(a < 0) or np.any(a >= np.asarray(ACTION_NVEC)):
         raise UsageError(f"action {a.tolist()} is outside MultiDiscrete({list(ACTION_NVEC)})")
+    ranges = ACTION_RANGES_DEG if ranges_deg is None else ranges_deg
     deg = np.array(
         [
             lo + (hi - lo) * a[i] / (n - 1)
-            for i, ((lo, hi), n) in enumerate(zip(ACTION_RANGES_DEG, ACTION_NVEC, strict=True))
+            for i, ((lo, hi), n) in enumerate(zip(ranges, ACTION_NVEC, strict=True))
         ]
     )
     rad = np.radians(deg)

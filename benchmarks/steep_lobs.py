@@ -1,0 +1,152 @@
+"""
+Do steep lobs land between boxes, and does the action grid hold them?
+
+For every (slot, C-pattern) of the crowd playbook in the rows asked for, four pools of 32
+actions aimed at the slot by their ballistic flight (landing within 2 cm of its distance
+along the swing plane, arriving within 30 degrees of upright): drawn at random or the
+steepest-descending (:func:`~sb3_toss.envs.ballistic.steep_lobs`), each from today's action
+grid and from ``--narrow``'s (by default the ranges before they were widened, 30 degrees
+narrower at each end, same bins). Each pool goes through the playbook's successive halving
+in scenes of that C-pattern (boxes beside the slot, half the further slots filled), and its
+winner is tossed in ``--held-out`` further scenes, the same for every pool. No model: what
+the grid offers, chosen by tossing among boxes.
+
+Printed per combination and per row: each pool's winner's held-out rate, and the
+differences today's grid minus the narrow one (mean and standard error over the row's
+combinations, paired).
+
+Usage::
+
+    python benchmarks/steep_lobs.py --object O1 --rows 0 1 2 3 --held-out 48
+"""
+
+import argparse
+import json
+import multiprocessing
+
+import numpy as np
+
+from sb3_toss.envs import playbook
+from sb3_toss.envs.ballistic import aimed_pool, steep_lobs
+from sb3_toss.envs.robot import plane_distance
+from sb3_toss.envs.scene import ARM_BASE_XY
+from sb3_toss.envs.toss import execute_toss
+from sb3_toss.envs.toss_env import ACTION_NVEC, ACTION_RANGES_DEG, TossEnv, action_to_angles
+from sb3_toss.errors import UsageError
+from sb3_toss.objects import get_object
+from sb3_toss.patterns import ALL_CPATTERNS, parse_cpattern
+
+#: The ranges before they were widened (degrees, the same order as ACTION_RANGES_DEG)
+NARROW = ((-160, -120), (40, 110), (-60, 0), (-120, -90), (40, 90), (-70, -20))
+POOL = 32
+#: The halving: the longer last round, for a steadier choice than a training run can afford
+ROUNDS = ((4, 8), (8, 3), (48, 1))
+#: Seed bases of the halving's scenes and of the held-out scenes
+SELECT, HELD_OUT = 1, 999
+_ENV: dict[str, TossEnv] = {}
+
+
+def init(object_name: str) -> None:
+    _ENV["env"] = TossEnv(**playbook.scene_kwargs({"object_name": object_name}, 2))
+
+
+def score(job: tuple) -> tuple:
+    """One combination: every pool's winner's held-out rate."""
+    slot, name, seed, held_out, grids = job
+    env = _ENV["env"]
+    index = ALL_CPATTERNS.index(parse_cpattern(name))
+    options = {"slot": slot, "cpattern": name}
+    distance = plane_distance(env.world.grid.slot_center(*slot), ARM_BASE_XY)
+    pool_seed = int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0])
+    outcomes: dict[tuple, bool] = {}
+
+    def toss(base: int, scene: int, grid: str, action: tuple[int, ...]) -> bool:
+        key = (base, scene, grid, action)
+        if key not in outcomes:
+            state = np.random.SeedSequence([seed, base, *slot, index, scene]).generate_state(1)
+            env.reset(seed=int(state[0]), options=options)
+            slot_, occupancy, grasp = env.task
+            neighbours = env.world.reset(occupancy)
+            angles = action_to_angles(np.asarray(action), ranges_deg=grids[grid])
+            out = execute_toss(env.world, slot_, grasp, *angles, neighbours)
+            outcomes[key] = bool(out.in_slot)
+        return outcomes[key]
+
+    rates = {}
+    rng = np.random.default_rng(pool_seed)
+    for grid, ranges in grids.items():
+        pools = {
+            "random": rng.permutation(aimed_pool(distance, pool_seed, ranges_deg=ranges)[0])[:POOL],
+            "steep": steep_lobs(distance, POOL, pool_seed, ranges_deg=ranges),
+        }
+        for kind, pool in pools.items():
+            order = list(dict.fromkeys(tuple(int(v) for v in a) for a in pool))
+            landed: dict[tuple, list[bool]] = {a: [] for a in order}
+            alive, scene = order, 0
+            for n_scenes, keep in ROUNDS:
+                for i in range(scene, scene + n_scenes):
+                    for action in alive:
+                        landed[action].append(toss(SELECT, i, grid, action))
+                scene += n_scenes
+                alive = sorted(alive, key=lambda a: -np.mean(landed[a]))[:keep]
+            winner = alive[0]
+            held = [toss(HELD_OUT, j, grid, winner) for j in range(held_out)]
+            rates[f"{grid} {kind}"] = float(np.mean(held)) if order else float("nan")
+    return slot, name, rates
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("--object", default="O1")
+    parser.add_argument("--rows", type=int, nargs="+", default=[0, 1, 2, 3])
+    parser.add_argument("--held-out", type=int, default=48, help="held-out scenes per winner")
+    parser.add_argument(
+        "--narrow",
+        default=json.dumps(NARROW),
+        help="the grid to compare with, JSON [[lo, hi], ...] in degrees, one per factor",
+    )
+    parser.add_argument("--n-jobs", type=int, default=2, help="worker processes")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    try:
+        obj = get_object(args.object)
+        if args.held_out < 1 or args.n_jobs < 1:
+            raise UsageError(f"--held-out {args.held_out}, --n-jobs {args.n_jobs}: must be >= 1")
+        if not set(args.rows) <= {0, 1, 2, 3}:
+            raise UsageError(f"--rows {args.rows}: rows are 0 to 3")
+        try:
+            narrow = tuple((float(lo), float(hi)) for lo, hi in json.loads(args.narrow))
+        except (ValueError, TypeError):
+            raise UsageError(f"--narrow {args.narrow!r}: expected [[lo, hi], ...]") from None
+        if len(narrow) != len(ACTION_NVEC) or any(hi <= lo for lo, hi in narrow):
+            raise UsageError(f"--narrow {args.narrow!r}: six [lo, hi] with lo < hi")
+    except UsageError as err:
+        parser.exit(2, f"steep_lobs.py: {err}\n")
+    grids = {"today": tuple(ACTION_RANGES_DEG), "narrow": narrow}
+    jobs = [
+        (slot, p.name, args.seed, args.held_out, grids)
+        for slot, p in playbook.combinations()
+        if slot[0] in args.rows
+    ]
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(args.n_jobs, initializer=init, initargs=(obj.name,)) as pool:
+        results = list(pool.imap(score, jobs))
+    keys = list(results[0][2])
+    print(f"{obj.name}: held-out rate of each pool's winner ({args.held_out} scenes)")
+    print("slot    C-pattern  " + "  ".join(f"{k:>14}" for k in keys))
+    for slot, name, rates in results:
+        print(f"{slot!s:7} {name:9}  " + "  ".join(f"{100 * rates[k]:13.0f}%" for k in keys))
+    for row in args.rows:
+        table = np.array([[r[k] for k in keys] for s, _, r in results if s[0] == row])
+        line = "  ".join(
+            f"{k} {100 * m:.1f}%" for k, m in zip(keys, table.mean(axis=0), strict=True)
+        )
+        print(f"row {row} ({len(table)} combinations): {line}")
+        for kind in ("random", "steep"):
+            diff = table[:, keys.index(f"today {kind}")] - table[:, keys.index(f"narrow {kind}")]
+            error = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else 0.0
+            print(f"   {kind}: today - narrow {100 * diff.mean():+.1f} +- {100 * error:.1f}")
+
+
+if __name__ == "__main__":
+    main()
