@@ -3,8 +3,7 @@
 For every slot of the grid and every number of movable neighbours its walls allow (1 to 4),
 the model's own deterministic tosses there (with a trained ranker, its choices among the
 critic's best) and as many steep lobs onto the slot are the candidates; successive halving
-tosses
-each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
+tosses each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
 further slots filled, a fresh grasp per toss) and keeps the candidates that landed most
 often, until one is left. It acts for the model wherever that many boxes stand beside
 that slot, whatever the grasp (``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
@@ -26,11 +25,12 @@ from .scene import COLS, ROWS
 from .toss_env import ACTION_NVEC
 
 #: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept).
-#: Two scenes in the first round pay for the steep lobs among the candidates
-#: (``benchmarks/playbook_rounds.py``: four cost as much and chose no better).
+#: Two scenes in the first round pay for the steep lobs among the candidates: on the
+#: narrower action grid two chose about as well as four (``benchmarks/playbook_rounds.py``).
 ROUNDS = ((2, 8), (8, 3), (16, 1))
-#: A longer last round: a better choice (``benchmarks/playbook_rounds.py``) at about 6,000
-#: more tosses, more than a training run's 15 minutes leave room for (``playbook_rounds``)
+#: A longer last round: a better choice (``benchmarks/playbook_rounds.py``, on the narrower
+#: action grid) at about 12,000 more tosses with today's candidates, more than a training
+#: run's 15 minutes leave room for (``playbook_rounds``)
 LONG_ROUNDS = ((4, 8), (8, 3), (48, 1))
 #: Deterministic tosses of the model that make the candidates (distinct ones are kept), and
 #: as many steep lobs onto the slot
