@@ -25,8 +25,8 @@ from .scene import COLS, ROWS
 from .toss_env import ACTION_NVEC
 
 #: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept).
-#: Two scenes in the first round pay for the steep lobs among the candidates: on the
-#: narrower action grid two chose about as well as four (``benchmarks/playbook_rounds.py``).
+#: Two scenes in the first round pay for the steep lobs among the candidates: they choose
+#: about as well as four (``benchmarks/playbook_rounds.py``).
 ROUNDS = ((2, 8), (8, 3), (16, 1))
 #: A longer last round: a better choice (``benchmarks/playbook_rounds.py``, on the narrower
 #: action grid) at about 12,000 more tosses with today's candidates, more than a training
