@@ -26,8 +26,8 @@ from .toss import execute_toss
 # narrower at each end (about half of random actions landing on the container area). They
 # held no steep lob to the far rows: a toss there arrived at most 78 degrees from
 # horizontal, too flat to drop between boxes. These wider ranges hold lobs up to 90 degrees
-# (a shoulder released past upright) and lifted a far-row slot walled in by boxes from 27%
-# to 70% (``benchmarks/steep_lobs.py``).
+# (a shoulder released past upright): among boxes the far row's best steep lob lands 70%
+# against 27% on the narrower grid (``benchmarks/steep_lobs.py``).
 ACTION_NVEC = (28, 22, 16, 21, 15, 18)
 ACTION_RANGES_DEG = (
     (-190.0, -90.0),  # start, joint 2 (shoulder)
