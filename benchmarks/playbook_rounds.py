@@ -1,8 +1,8 @@
 """
 Which successive-halving schedule picks the crowd playbook's best toss, and at what cost?
 
-For every (slot, C-pattern) of the playbook, its candidates as the playbook builds them (the
-model's own tosses and as many steep lobs) go through each schedule. A toss's outcome is a function of the combination,
+For every (slot, C-pattern) of the playbook, the model's own candidates (as the playbook
+builds them) go through each schedule. A toss's outcome is a function of the combination,
 the scene's index and the action: the scene's seed fixes the boxes and the grasp, so every
 schedule is scored on the same tosses where they overlap, and the simulator tosses each
 (scene, action) once. Each schedule's winner is then tossed in the same held-out scenes.
@@ -13,7 +13,7 @@ schedule costs a playbook build.
 Usage::
 
     python benchmarks/playbook_rounds.py report/seed0/runs/O1/model.zip --object O1 \\
-        --schedules 2,8/8,3/16,1 4,8/8,3/16,1 16:2,8/8,3/16,1 --held-out 48
+        --schedules 4,8/8,3/16,1 4,8/8,3/48,1 16:4,8/8,3/48,1 --held-out 48
 """
 
 import argparse
@@ -32,9 +32,8 @@ SELECT, HELD_OUT = 1, 999
 
 
 def parse_schedule(text: str, candidates: int) -> tuple[int, tuple[tuple[int, int], ...]]:
-    """``"16:4,8/8,3/48,1"`` -> (16, ((4, 8), (8, 3), (48, 1))): the model's tosses (and
-    steep lobs) that make the candidates (``candidates`` without the prefix), then (scenes,
-    kept) per round."""
+    """``"16:4,8/8,3/48,1"`` -> (16, ((4, 8), (8, 3), (48, 1))): the model's tosses that make
+    the candidates (``candidates`` without the prefix), then (scenes, kept) per round."""
     try:
         head, _, body = text.rpartition(":")
         n = int(head) if head else candidates
@@ -55,11 +54,8 @@ def score(job: tuple) -> tuple[list[float], list[int]]:
     env = playbook.worker_env()
     index = ALL_CPATTERNS.index(parse_cpattern(name))
     options = {"slot": slot, "cpattern": name}
-    # Fewer of the model's tosses are the first of the same scenes, and fewer lobs the
-    # steepest of the same: a subset of the candidates.
-    orders = {
-        n: playbook.playbook_candidates(slot, name, seed, n) for n in {n for n, _ in schedules}
-    }
+    # Fewer of the model's tosses are the first of the same scenes: a subset of the candidates.
+    orders = {n: playbook.model_candidates(slot, name, seed, n) for n in {n for n, _ in schedules}}
     outcomes: dict[tuple, bool] = {}
 
     def toss(base: int, scene: int, action: tuple[int, ...]) -> bool:
@@ -94,7 +90,7 @@ def main() -> None:
     parser.add_argument(
         "--schedules",
         nargs="+",
-        default=["2,8/8,3/16,1", "4,8/8,3/16,1"],
+        default=["4,8/8,3/16,1", "4,8/8,3/48,1"],
         help="halving schedules, each [candidates:]scenes,kept/... (the first is the "
         "baseline; candidates: --candidates unless given)",
     )

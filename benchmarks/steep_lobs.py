@@ -4,16 +4,20 @@ Do steep lobs land between boxes, and does the action grid hold them?
 For every (slot, C-pattern) of the crowd playbook in the rows asked for, four pools of 32
 actions aimed at the slot by their ballistic flight (landing within 2 cm of its distance
 along the swing plane, arriving within 30 degrees of upright): drawn at random or the
-steepest-descending (:func:`~sb3_toss.envs.ballistic.steep_lobs`), each from today's action
-grid and from ``--narrow``'s (by default the ranges before they were widened, 30 degrees
-narrower at each end, same bins). Each pool goes through the playbook's successive halving
+steepest-descending (:func:`~sb3_toss.envs.ballistic.steep_lobs`), each from the env's action
+grid and from ``--wide``'s (by default every range 30 degrees wider at each end, the same
+bins). Each pool goes through the playbook's successive halving
 in scenes of that C-pattern (boxes beside the slot, half the further slots filled), and its
 winner is tossed in ``--held-out`` further scenes, the same for every pool. No model: what
 the grid offers, chosen by tossing among boxes.
 
 Printed per combination and per row: each pool's winner's held-out rate, and the
-differences today's grid minus the narrow one (mean and standard error over the row's
-combinations, paired).
+differences wide grid minus the env's (mean and standard error over the row's combinations,
+paired). A toss counts only if the box came to rest in its slot and the gripper touched no
+box in the container on the way (the fast toss's gripper is driven, so it shoves a box it
+meets; a real arm must not meet it): many of the wide grid's lobs bring the gripper down onto
+the boxes beside the slot after release. The halving chooses by the same count, and the
+share of the winners' held-out tosses in which the gripper touched a box is printed too.
 
 Usage::
 
@@ -36,8 +40,8 @@ from sb3_toss.errors import UsageError
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import ALL_CPATTERNS, parse_cpattern
 
-#: The ranges before they were widened (degrees, the same order as ACTION_RANGES_DEG)
-NARROW = ((-160, -120), (40, 110), (-60, 0), (-120, -90), (40, 90), (-70, -20))
+#: The env's ranges, 30 degrees wider at each end (degrees, the order of ACTION_RANGES_DEG)
+WIDE = tuple((lo - 30.0, hi + 30.0) for lo, hi in ACTION_RANGES_DEG)
 POOL = 32
 #: The halving: the longer last round, for a steadier choice than a training run can afford
 ROUNDS = ((4, 8), (8, 3), (48, 1))
@@ -60,19 +64,39 @@ def score(job: tuple) -> tuple:
     pool_seed = int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0])
     outcomes: dict[tuple, bool] = {}
 
-    def toss(base: int, scene: int, grid: str, action: tuple[int, ...]) -> bool:
+    sim, arm = env.world.sim, env.world.arm
+
+    def toss(base: int, scene: int, grid: str, action: tuple[int, ...]) -> tuple[bool, bool]:
+        """(in slot, the gripper touched a box in the container) of one toss."""
         key = (base, scene, grid, action)
         if key not in outcomes:
             state = np.random.SeedSequence([seed, base, *slot, index, scene]).generate_state(1)
             env.reset(seed=int(state[0]), options=options)
             slot_, occupancy, grasp = env.task
             neighbours = env.world.reset(occupancy)
+            boxes, touched = set(neighbours.values()), [False]
+
+            def watch() -> None:
+                if not touched[0]:
+                    touched[0] = any(
+                        b in boxes for a in arm.bodies for b, _ in sim.contact_bodies(a)
+                    )
+
             angles = action_to_angles(np.asarray(action), ranges_deg=grids[grid])
-            out = execute_toss(env.world, slot_, grasp, *angles, neighbours)
-            outcomes[key] = bool(out.in_slot)
+            sim.on_step = watch
+            try:
+                out = execute_toss(env.world, slot_, grasp, *angles, neighbours)
+            finally:
+                sim.on_step = None
+            outcomes[key] = (bool(out.in_slot), touched[0])
         return outcomes[key]
 
-    rates = {}
+    def clean(base: int, scene: int, grid: str, action: tuple[int, ...]) -> bool:
+        """In slot with the gripper clear of every box: what a real arm may do."""
+        in_slot, touched = toss(base, scene, grid, action)
+        return in_slot and not touched
+
+    rates, touches = {}, {}
     rng = np.random.default_rng(pool_seed)
     for grid, ranges in grids.items():
         pools = {
@@ -86,13 +110,14 @@ def score(job: tuple) -> tuple:
             for n_scenes, keep in ROUNDS:
                 for i in range(scene, scene + n_scenes):
                     for action in alive:
-                        landed[action].append(toss(SELECT, i, grid, action))
+                        landed[action].append(clean(SELECT, i, grid, action))
                 scene += n_scenes
                 alive = sorted(alive, key=lambda a: -np.mean(landed[a]))[:keep]
             winner = alive[0]
             held = [toss(HELD_OUT, j, grid, winner) for j in range(held_out)]
-            rates[f"{grid} {kind}"] = float(np.mean(held)) if order else float("nan")
-    return slot, name, rates
+            rates[f"{grid} {kind}"] = float(np.mean([s and not t for s, t in held]))
+            touches[f"{grid} {kind}"] = float(np.mean([t for _, t in held]))
+    return slot, name, rates, touches
 
 
 def main() -> None:
@@ -101,8 +126,8 @@ def main() -> None:
     parser.add_argument("--rows", type=int, nargs="+", default=[0, 1, 2, 3])
     parser.add_argument("--held-out", type=int, default=48, help="held-out scenes per winner")
     parser.add_argument(
-        "--narrow",
-        default=json.dumps(NARROW),
+        "--wide",
+        default=json.dumps(WIDE),
         help="the grid to compare with, JSON [[lo, hi], ...] in degrees, one per factor",
     )
     parser.add_argument("--n-jobs", type=int, default=2, help="worker processes")
@@ -115,14 +140,14 @@ def main() -> None:
         if not set(args.rows) <= {0, 1, 2, 3}:
             raise UsageError(f"--rows {args.rows}: rows are 0 to 3")
         try:
-            narrow = tuple((float(lo), float(hi)) for lo, hi in json.loads(args.narrow))
+            wide = tuple((float(lo), float(hi)) for lo, hi in json.loads(args.wide))
         except (ValueError, TypeError):
-            raise UsageError(f"--narrow {args.narrow!r}: expected [[lo, hi], ...]") from None
-        if len(narrow) != len(ACTION_NVEC) or any(hi <= lo for lo, hi in narrow):
-            raise UsageError(f"--narrow {args.narrow!r}: six [lo, hi] with lo < hi")
+            raise UsageError(f"--wide {args.wide!r}: expected [[lo, hi], ...]") from None
+        if len(wide) != len(ACTION_NVEC) or any(hi <= lo for lo, hi in wide):
+            raise UsageError(f"--wide {args.wide!r}: six [lo, hi] with lo < hi")
     except UsageError as err:
         parser.exit(2, f"steep_lobs.py: {err}\n")
-    grids = {"today": tuple(ACTION_RANGES_DEG), "narrow": narrow}
+    grids = {"env": tuple(ACTION_RANGES_DEG), "wide": wide}
     jobs = [
         (slot, p.name, args.seed, args.held_out, grids)
         for slot, p in playbook.combinations()
@@ -132,20 +157,28 @@ def main() -> None:
     with ctx.Pool(args.n_jobs, initializer=init, initargs=(obj.name,)) as pool:
         results = list(pool.imap(score, jobs))
     keys = list(results[0][2])
-    print(f"{obj.name}: held-out rate of each pool's winner ({args.held_out} scenes)")
+    print(
+        f"{obj.name}: held-out rate of each pool's winner in slot with the gripper clear of "
+        f"the boxes ({args.held_out} scenes; chosen by the same rate)"
+    )
     print("slot    C-pattern  " + "  ".join(f"{k:>14}" for k in keys))
-    for slot, name, rates in results:
+    for slot, name, rates, _ in results:
         print(f"{slot!s:7} {name:9}  " + "  ".join(f"{100 * rates[k]:13.0f}%" for k in keys))
     for row in args.rows:
-        table = np.array([[r[k] for k in keys] for s, _, r in results if s[0] == row])
+        table = np.array([[r[k] for k in keys] for s, _, r, _ in results if s[0] == row])
+        touch = np.array([[t[k] for k in keys] for s, _, _, t in results if s[0] == row])
         line = "  ".join(
             f"{k} {100 * m:.1f}%" for k, m in zip(keys, table.mean(axis=0), strict=True)
         )
         print(f"row {row} ({len(table)} combinations): {line}")
+        line = "  ".join(
+            f"{k} {100 * m:.0f}%" for k, m in zip(keys, touch.mean(axis=0), strict=True)
+        )
+        print(f"   the gripper touched a box: {line}")
         for kind in ("random", "steep"):
-            diff = table[:, keys.index(f"today {kind}")] - table[:, keys.index(f"narrow {kind}")]
+            diff = table[:, keys.index(f"wide {kind}")] - table[:, keys.index(f"env {kind}")]
             error = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else 0.0
-            print(f"   {kind}: today - narrow {100 * diff.mean():+.1f} +- {100 * error:.1f}")
+            print(f"   {kind}: wide - env {100 * diff.mean():+.1f} +- {100 * error:.1f}")
 
 
 if __name__ == "__main__":

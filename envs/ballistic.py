@@ -48,10 +48,8 @@ FEATURES = (
     "land_tilt",  # that angle at the landing, turned on at the release spin (rad)
     "impact_speed_z",  # vertical speed at the landing height (m/s, negative downwards)
 )
-# Centre and half-range of every feature over the first, narrower action grid (rounded), so
-# that the network sees values of about [-1, 1] for tosses towards the container: fixed
-# numbers, not fitted to data. The wider grid keeps them (its tosses backwards and its lobs
-# reach a few units) so that the tosses that matter are coded as finely as before.
+# Centre and half-range of every feature over the action grid (rounded), so that the
+# network sees values of about [-1, 1]: fixed numbers, not fitted to data.
 _CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0, 0.0, -3.0])
 _SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0, 1.5, 1.0])
 

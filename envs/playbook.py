@@ -2,8 +2,8 @@
 
 For every slot of the grid and every number of movable neighbours its walls allow (1 to 4),
 the model's own deterministic tosses there (with a trained ranker, its choices among the
-critic's best) and as many steep lobs onto the slot are the candidates; successive halving
-tosses each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
+critic's best) are the candidates; successive halving tosses
+each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
 further slots filled, a fresh grasp per toss) and keeps the candidates that landed most
 often, until one is left. It acts for the model wherever that many boxes stand beside
 that slot, whatever the grasp (``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
@@ -24,16 +24,12 @@ from sb3_toss.patterns import ALL_CPATTERNS, CPattern, parse_cpattern, side_kind
 from .scene import COLS, ROWS
 from .toss_env import ACTION_NVEC
 
-#: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept).
-#: Two scenes in the first round pay for the steep lobs among the candidates: they choose
-#: about as well as four (``benchmarks/playbook_rounds.py``).
-ROUNDS = ((2, 8), (8, 3), (16, 1))
-#: A longer last round: a better choice (``benchmarks/playbook_rounds.py``, on the narrower
-#: action grid) at about 12,000 more tosses with today's candidates, more than a training
-#: run's 15 minutes leave room for (``playbook_rounds``)
+#: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept)
+ROUNDS = ((4, 8), (8, 3), (16, 1))
+#: A longer last round: a better choice (``benchmarks/playbook_rounds.py``) at about 6,000
+#: more tosses, more than a training run's 15 minutes leave room for (``playbook_rounds``)
 LONG_ROUNDS = ((4, 8), (8, 3), (48, 1))
-#: Deterministic tosses of the model that make the candidates (distinct ones are kept), and
-#: as many steep lobs onto the slot
+#: Deterministic tosses of the model that make the candidates (distinct ones are kept)
 CANDIDATES = 32
 #: Crowd-stage tosses from which a run builds the full playbook (the protocol's 200 crowd
 #: episodes of 30); a shorter crowd stage builds a proportionally smaller one
@@ -138,25 +134,6 @@ def model_candidates(
     return list(seen)
 
 
-def playbook_candidates(
-    slot: tuple[int, int], name: str, seed: int, n_candidates: int
-) -> list[tuple[int, ...]]:
-    """A combination's candidates: the worker's model's own (:func:`model_candidates`), then
-    as many steep lobs onto the slot (:func:`~sb3_toss.envs.ballistic.steep_lobs`, the same
-    for every pattern of the slot) that the model did not choose itself. The model learns
-    its tosses in the open container, where a flat toss lands as well as a steep one; between
-    boxes, in the far rows above all, only a steep one drops in."""
-    from .ballistic import steep_lobs
-    from .robot import plane_distance
-    from .scene import ARM_BASE_XY
-
-    own = model_candidates(slot, name, seed, n_candidates)
-    distance = plane_distance(worker_env().world.grid.slot_center(*slot), ARM_BASE_XY)
-    lob_seed = int(np.random.SeedSequence([seed, *slot]).generate_state(1)[0])
-    lobs = (tuple(int(v) for v in a) for a in steep_lobs(distance, n_candidates, lob_seed))
-    return list(dict.fromkeys([*own, *lobs]))
-
-
 def worker_env():
     """The ``TossEnv`` of this worker process (:func:`init_worker`)."""
     return _WORKER["env"]
@@ -170,7 +147,7 @@ def choose(job: tuple[tuple[int, int], str, int, tuple, int]) -> tuple[Any, ...]
     start = np.asarray(model.q_net.action_start)
     options = {"slot": slot, "cpattern": name}
     candidates: dict[tuple[int, ...], list[bool]] = {
-        a: [] for a in playbook_candidates(slot, name, seed, n_candidates)
+        a: [] for a in model_candidates(slot, name, seed, n_candidates)
     }
     alive = list(candidates)
     for n_scenes, keep in rounds:

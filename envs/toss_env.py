@@ -22,20 +22,19 @@ from .scene import ARM_BASE_XY, Grid, World
 from .toss import execute_toss
 
 # Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
-# 2, 3, 4, then their release angles. A ballistic sweep first chose ranges 30 degrees
-# narrower at each end (about half of random actions landing on the container area). They
-# held no steep lob to the far rows: a toss there arrived at most 78 degrees from
-# horizontal, too flat to drop between boxes. These wider ranges hold lobs up to 90 degrees
-# (a shoulder released past upright): among boxes the far row's best steep lob lands 70%
-# against 27% on the narrower grid (``benchmarks/steep_lobs.py``).
+# 2, 3, 4, then their release angles. Chosen with a ballistic sweep so that about half of
+# uniformly random actions land on the container area from a tool-down release.
+# (A grid 30 degrees wider at each end holds steep lobs to the far row that land far more
+# often among boxes, but most of them bring the gripper down onto the boxes beside the
+# slot after release: ``benchmarks/steep_lobs.py``, README "Steep lobs".)
 ACTION_NVEC = (28, 22, 16, 21, 15, 18)
 ACTION_RANGES_DEG = (
-    (-190.0, -90.0),  # start, joint 2 (shoulder)
-    (10.0, 140.0),  # start, joint 3 (elbow)
-    (-90.0, 30.0),  # start, joint 4 (wrist 1)
-    (-150.0, -60.0),  # release, joint 2
-    (10.0, 120.0),  # release, joint 3
-    (-100.0, 10.0),  # release, joint 4
+    (-160.0, -120.0),  # start, joint 2 (shoulder)
+    (40.0, 110.0),  # start, joint 3 (elbow)
+    (-60.0, 0.0),  # start, joint 4 (wrist 1)
+    (-120.0, -90.0),  # release, joint 2
+    (40.0, 90.0),  # release, joint 3
+    (-70.0, -20.0),  # release, joint 4
 )
 PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slot
 #: The eight cells around the target (rows, columns from it) that ``observe_neighbours``

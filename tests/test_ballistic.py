@@ -11,6 +11,7 @@ import torch as th
 import sb3_toss  # noqa: F401
 from sb3_toss import BranchingDQN
 from sb3_toss.bdqn.policies import register_action_features
+from sb3_toss.envs import toss_env
 from sb3_toss.envs.ballistic import (
     FEATURES,
     GRAVITY,
@@ -83,15 +84,12 @@ def test_features_module_is_batched_and_scaled():
     np.testing.assert_allclose(
         out.numpy(), ((raw - module.centre) / module.scale).numpy(), rtol=1e-6
     )
-    # The scale is the container's: over the tosses whose flight ends above it most
-    # features lie within 1; over the whole grid (tosses backwards, lobs) within a few units.
+    # Over the action grid the scaled features stay within a few units (most within 1).
     rng = np.random.default_rng(0)
     many = th.as_tensor(np.stack([rng.integers(n, size=5000) for n in ACTION_NVEC], axis=1))
     scaled = module(many)
-    land = TossFeatures(scaled=False)(many)[:, FEATURES.index("land_s")]
-    towards = (land > 0.25) & (land < 0.85)
-    assert scaled.abs().max() < 7.0
-    assert (scaled[towards].abs() < 1.0).float().mean() > 0.8
+    assert scaled.abs().max() < 4.0
+    assert (scaled.abs() < 1.0).float().mean() > 0.8
 
 
 def physics_model(**kwargs):
@@ -260,16 +258,19 @@ def test_critic_with_aimed_starts_acts_from_them_and_loads_safely(tmp_path):
 
 def test_steep_lobs_are_aimed_upright_and_steepest_first():
     distance = 0.72  # the far row
-    lobs = steep_lobs(distance, 16, seed=5)
+    wide = tuple((lo - 30.0, hi + 30.0) for lo, hi in toss_env.ACTION_RANGES_DEG)
+    lobs = steep_lobs(distance, 16, seed=5, ranges_deg=wide)
     assert lobs.shape == (16, 6)
-    np.testing.assert_array_equal(lobs, steep_lobs(distance, 16, seed=5))
-    f = {name: col for name, col in zip(FEATURES, toss_features(lobs).T, strict=True)}
+    np.testing.assert_array_equal(lobs, steep_lobs(distance, 16, seed=5, ranges_deg=wide))
+    f = {name: col for name, col in zip(FEATURES, toss_features(lobs, wide).T, strict=True)}
     assert (np.abs(f["land_s"] - distance) < 0.02).all()
     assert (np.abs(f["land_tilt"]) < math.radians(30.0)).all()
     assert (f["release_z"] > 0).all() and (f["speed_s"] > 0).all()
     descent = np.degrees(np.arctan2(-f["impact_speed_z"], f["speed_s"]))
     assert (np.diff(descent) <= 1e-9).all()
-    # The grid holds lobs far steeper than a flat toss's 60-70 degrees at that distance.
+    # Fewer are the first of the same.
+    np.testing.assert_array_equal(steep_lobs(distance, 4, seed=5, ranges_deg=wide), lobs[:4])
+    # The wider grid holds lobs steeper than 80 degrees there; the env's grid none above 80.
     assert descent[-1] > 80.0
-    # Fewer are the first of the same (the playbook's smaller candidate sets).
-    np.testing.assert_array_equal(steep_lobs(distance, 4, seed=5), lobs[:4])
+    own = toss_features(steep_lobs(distance, 1, seed=5))
+    assert np.degrees(np.arctan2(-own[0, FEATURES.index("impact_speed_z")], own[0, 4])) < 80.0

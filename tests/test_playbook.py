@@ -106,10 +106,10 @@ def test_by_default_every_crowd_stage_that_trains_the_ranker_builds_a_playbook()
 
 def test_a_shorter_crowd_stage_builds_a_proportionally_smaller_playbook():
     # The protocol's 200 crowd episodes of 30 tosses, and more: the full halving.
-    assert scaled(6000) == (32, ROUNDS) == (32, ((2, 8), (8, 3), (16, 1)))
+    assert scaled(6000) == (32, ROUNDS) == (32, ((4, 8), (8, 3), (16, 1)))
     assert scaled(60_000) == scaled(6000)
-    # Half: 16 candidates, 1 / 4 / 8 scenes (the same candidates kept).
-    assert scaled(3000) == (16, ((1, 8), (4, 3), (8, 1)))
+    # Half: 16 candidates, 2 / 4 / 8 scenes (the same candidates kept).
+    assert scaled(3000) == (16, ((2, 8), (4, 3), (8, 1)))
     # README's first command, 4 crowd episodes: a share of 0.02 rounds every size down to
     # its floor, two candidates and one scene a round.
     assert scaled(120) == (2, ((1, 8), (1, 3), (1, 1)))
