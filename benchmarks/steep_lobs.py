@@ -6,9 +6,9 @@ actions aimed at the slot by their ballistic flight (landing within 2 cm of its 
 along the swing plane, arriving within 30 degrees of upright): drawn at random or the
 steepest-descending (:func:`~sb3_toss.envs.ballistic.steep_lobs`), each from the env's action
 grid and from ``--wide``'s (by default every range 30 degrees wider at each end, the same
-bins). Each pool goes through the playbook's successive halving
-in scenes of that C-pattern (boxes beside the slot, half the further slots filled), and its
-winner is tossed in ``--held-out`` further scenes, the same for every pool. No model: what
+bins). Each pool goes through the playbook's successive halving in scenes of that C-pattern
+(boxes beside the slot, half the further slots filled), and its winner is tossed in
+``--held-out`` further scenes, the same for every pool. No model: what
 the grid offers, chosen by tossing among boxes.
 
 Printed per combination and per row: each pool's winner's held-out rate, and the
@@ -55,7 +55,8 @@ def init(object_name: str) -> None:
 
 
 def score(job: tuple) -> tuple:
-    """One combination: every pool's winner's held-out rate."""
+    """One combination: every pool's winner's held-out rate (in slot, the gripper clear),
+    and the share of those tosses in which the gripper touched a box."""
     slot, name, seed, held_out, grids = job
     env = _ENV["env"]
     index = ALL_CPATTERNS.index(parse_cpattern(name))
