@@ -24,9 +24,10 @@ from .toss import execute_toss
 # Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
 # 2, 3, 4, then their release angles. Chosen with a ballistic sweep so that about half of
 # uniformly random actions land on the container area from a tool-down release.
-# (A grid 30 degrees wider at each end holds steep lobs to the far row that land far more
-# often among boxes, but most of them bring the gripper down onto the boxes beside the
-# slot after release: ``benchmarks/steep_lobs.py``, README "Steep lobs".)
+# A grid 30 degrees wider at each end holds steep lobs to the far rows. Among boxes they land
+# 13-15 points more often there with the gripper clear of the boxes, but many others bring
+# the driven gripper down onto the boxes beside the slot, which nothing yet counts as a
+# failure (``benchmarks/steep_lobs.py``, README "Steep lobs on a wider grid").
 ACTION_NVEC = (28, 22, 16, 21, 15, 18)
 ACTION_RANGES_DEG = (
     (-160.0, -120.0),  # start, joint 2 (shoulder)

@@ -272,5 +272,5 @@ def test_steep_lobs_are_aimed_upright_and_steepest_first():
     np.testing.assert_array_equal(steep_lobs(distance, 4, seed=5, ranges_deg=wide), lobs[:4])
     # The wider grid holds lobs steeper than 80 degrees there; the env's grid none above 80.
     assert descent[-1] > 80.0
-    own = toss_features(steep_lobs(distance, 1, seed=5))
-    assert np.degrees(np.arctan2(-own[0, FEATURES.index("impact_speed_z")], own[0, 4])) < 80.0
+    own = dict(zip(FEATURES, toss_features(steep_lobs(distance, 1, seed=5))[0], strict=True))
+    assert np.degrees(np.arctan2(-own["impact_speed_z"], own["speed_s"])) < 80.0
