@@ -13,8 +13,8 @@ the grid offers, chosen by tossing among boxes.
 
 Printed per combination and per row: each pool's winner's held-out rate, and the
 differences wide grid minus the env's (mean and standard error over the row's combinations,
-paired). A toss counts only if the box came to rest in its slot and the gripper touched no
-box in the container on the way (the fast toss's gripper is driven, so it shoves a box it
+paired). By default a toss counts only if the box came to rest in its slot and the gripper
+touched no box in the container on the way (``--count in-slot``: whatever it touched) (the fast toss's gripper is driven, so it shoves a box it
 meets; a real arm must not meet it): many of the wide grid's lobs bring the gripper down onto
 the boxes beside the slot after release. The halving chooses by the same count, and the
 share of the winners' held-out tosses in which the gripper touched a box is printed too.
@@ -57,7 +57,7 @@ def init(object_name: str) -> None:
 def score(job: tuple) -> tuple:
     """One combination: every pool's winner's held-out rate (in slot, the gripper clear),
     and the share of those tosses in which the gripper touched a box."""
-    slot, name, seed, held_out, grids = job
+    slot, name, seed, held_out, grids, count = job
     env = _ENV["env"]
     index = ALL_CPATTERNS.index(parse_cpattern(name))
     options = {"slot": slot, "cpattern": name}
@@ -92,10 +92,11 @@ def score(job: tuple) -> tuple:
             outcomes[key] = (bool(out.in_slot), touched[0])
         return outcomes[key]
 
-    def clean(base: int, scene: int, grid: str, action: tuple[int, ...]) -> bool:
-        """In slot with the gripper clear of every box: what a real arm may do."""
+    def count_as(base: int, scene: int, grid: str, action: tuple[int, ...]) -> bool:
+        """In slot with the gripper clear of every box (what a real arm may do), or with
+        ``--count in-slot`` in slot whatever the gripper touched."""
         in_slot, touched = toss(base, scene, grid, action)
-        return in_slot and not touched
+        return in_slot and (count == "in-slot" or not touched)
 
     rates, touches = {}, {}
     rng = np.random.default_rng(pool_seed)
@@ -111,12 +112,14 @@ def score(job: tuple) -> tuple:
             for n_scenes, keep in ROUNDS:
                 for i in range(scene, scene + n_scenes):
                     for action in alive:
-                        landed[action].append(clean(SELECT, i, grid, action))
+                        landed[action].append(count_as(SELECT, i, grid, action))
                 scene += n_scenes
                 alive = sorted(alive, key=lambda a: -np.mean(landed[a]))[:keep]
             winner = alive[0]
             held = [toss(HELD_OUT, j, grid, winner) for j in range(held_out)]
-            rates[f"{grid} {kind}"] = float(np.mean([s and not t for s, t in held]))
+            rates[f"{grid} {kind}"] = float(
+                np.mean([s and (count == "in-slot" or not t) for s, t in held])
+            )
             touches[f"{grid} {kind}"] = float(np.mean([t for _, t in held]))
     return slot, name, rates, touches
 
@@ -132,6 +135,13 @@ def main() -> None:
         help="the grid to compare with, JSON [[lo, hi], ...] in degrees, one per factor",
     )
     parser.add_argument("--n-jobs", type=int, default=2, help="worker processes")
+    parser.add_argument(
+        "--count",
+        choices=["clean", "in-slot"],
+        default="clean",
+        help="what counts as landed, in the halving and the held-out scenes: in slot with the "
+        "gripper clear of every box (clean), or in slot whatever it touched",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     try:
@@ -150,7 +160,7 @@ def main() -> None:
         parser.exit(2, f"steep_lobs.py: {err}\n")
     grids = {"env": tuple(ACTION_RANGES_DEG), "wide": wide}
     jobs = [
-        (slot, p.name, args.seed, args.held_out, grids)
+        (slot, p.name, args.seed, args.held_out, grids, args.count)
         for slot, p in playbook.combinations()
         if slot[0] in args.rows
     ]
@@ -159,8 +169,9 @@ def main() -> None:
         results = list(pool.imap(score, jobs))
     keys = list(results[0][2])
     print(
-        f"{obj.name}: held-out rate of each pool's winner in slot with the gripper clear of "
-        f"the boxes ({args.held_out} scenes; chosen by the same rate)"
+        f"{obj.name}: held-out rate of each pool's winner in slot "
+        f"({'with the gripper clear of the boxes' if args.count == 'clean' else 'whatever the gripper touched'}; "
+        f"{args.held_out} scenes; chosen by the same rate)"
     )
     print("slot    C-pattern  " + "  ".join(f"{k:>14}" for k in keys))
     for slot, name, rates, _ in results:
