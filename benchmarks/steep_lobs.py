@@ -107,6 +107,9 @@ def score(job: tuple) -> tuple:
         }
         for kind, pool in pools.items():
             order = list(dict.fromkeys(tuple(int(v) for v in a) for a in pool))
+            if not order:  # a grid with no aimed, upright toss at this slot
+                rates[f"{grid} {kind}"] = touches[f"{grid} {kind}"] = float("nan")
+                continue
             landed: dict[tuple, list[bool]] = {a: [] for a in order}
             alive, scene = order, 0
             for n_scenes, keep in ROUNDS:
