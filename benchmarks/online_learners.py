@@ -294,7 +294,7 @@ def pt_table(model: BranchingDQN, args: argparse.Namespace, seed: int) -> dict:
         envs = evaluation_set(
             obj, per_pattern=args.pt_trials, seed=PT_TABLE_SEED + seed, patterns=[pattern]
         )
-        rates[pattern.name] = sum(sim(env, "PT", 0).in_slot for env in envs) / len(envs)
+        rates[pattern.name] = sum(sim(env, "PT", 0).success for env in envs) / len(envs)
     sim.close()
     paper = {p.name: v for p, v in paper_table().items() if v is not None}
     rho = spearman([rates[n] for n in paper], list(paper.values()))

@@ -196,9 +196,11 @@ class Tosser:
 
 
 def placement_distance(outcome: TossOutcome) -> float:
-    """Distance that scores ``f1``: from the target if the box rests in its slot, else inf
-    (a box on top of its neighbours or off the shelf is not at its target)."""
-    return outcome.distance if outcome.in_slot else math.inf
+    """Distance that scores ``f1``: from the target if the box rests in its slot and left
+    every other box in its place, else inf (a box on top of its neighbours or off the shelf
+    is not at its target, and one that shoved a neighbour out of its slot broke the
+    arrangement)."""
+    return outcome.distance if outcome.success else math.inf
 
 
 class Simulator:
@@ -396,7 +398,7 @@ def environment_outcomes(
                     pt_distance=placement_distance(pt),
                     pt_time=pt.motion_time,
                     spacing=spacing,
-                    pt_repair_time=pp.motion_time if retry_failed and not pt.in_slot else 0.0,
+                    pt_repair_time=pp.motion_time if retry_failed and not pt.success else 0.0,
                 )
             )
     return result
@@ -461,7 +463,7 @@ def arrangement_trial(
                 "slot": f"{slot[0]},{slot[1]}",
                 "cpattern": pattern.name,
                 "mode": mode,
-                "success": bool(out.in_slot),
+                "success": bool(out.success),
                 "motion_time": out.motion_time,
                 "distance": out.distance,
                 "neighbour_push": out.neighbour_push,

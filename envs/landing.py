@@ -48,8 +48,9 @@ class LandingSamples(NamedTuple):
 
 #: What the last of :data:`LANDING_FIELDS` may hold: the box rests upright with its centre
 #: in the slot (``"in_slot"``), or it does and would also have missed a box standing in
-#: every slot beside it (``"fits"``, Toss-v0's ``info["fits"]``)
-LANDING_LABELS = ("in_slot", "fits")
+#: every slot beside it (``"fits"``, Toss-v0's ``info["fits"]``), or it does and left every
+#: box in the container in its place (``"success"``, the crowd stage's)
+LANDING_LABELS = ("in_slot", "fits", "success")
 
 
 def landing_row(info: dict[str, Any], label: str = "in_slot") -> list[float]:

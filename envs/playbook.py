@@ -155,7 +155,7 @@ def choose(job: tuple[tuple[int, int], str, int, tuple, int]) -> tuple[Any, ...]
             env.reset(options=options)
             for action in alive:  # the same boxes for every candidate, a new grasp each
                 info = env.step(np.asarray(action))[4]
-                candidates[action].append(bool(info["in_slot"]))
+                candidates[action].append(bool(info["success"]))
         # Stable: ties keep the model's own order (its first greedy toss first).
         alive = sorted(alive, key=lambda a: -np.mean(candidates[a]))[:keep]
     chosen = alive[0]

@@ -21,6 +21,10 @@ PICK_STROKE = 0.10  # straight-line approach to and lift from the pick station (
 CARTESIAN_SPEED = 0.25  # m/s for the short straight-line moves near the pick station
 #: ``TossOutcome.failure`` of a box that moved in the hand before release (a weak grip)
 SLIPPED = "slipped before release"
+#: The farthest a box already in the container may be moved by a placement or toss that
+#: still succeeds (m): its slot's clearance, beyond which its side leaves its slot's
+#: footprint. A box landed in its slot by shoving a neighbour out of place has not arranged it.
+IN_PLACE_TOLERANCE = SLOT_CLEARANCE
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,11 @@ class Landing:
     push: float
     fits: bool = False
 
+    @property
+    def success(self) -> bool:
+        """In its slot, and every box that stood in the container is still in its place."""
+        return self.in_slot and self.push <= IN_PLACE_TOLERANCE
+
     def outcome(
         self,
         world: World,
@@ -115,6 +124,7 @@ class Landing:
             motion_time=motion_time,
             in_slot=self.in_slot,
             fits=self.fits,
+            success=self.success,
             failure=failure,
             mode=mode,
             extra=extra,

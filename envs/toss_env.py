@@ -379,7 +379,7 @@ class TossEnv(gym.Env):
         info = outcome.as_info()
         info.update(terms)
         # SB3's Monitor and EvalCallback log this as rollout/ and eval/success_rate.
-        info["is_success"] = bool(outcome.in_slot)
+        info["is_success"] = bool(outcome.success)
         info.update(
             # Where the box came to rest along the swing plane, whatever slot was aimed at
             # (the landing head's target: joint 1 only turns the plane).

@@ -31,6 +31,8 @@ class TossOutcome:
     :param in_slot: the box rests upright inside its target slot's footprint
     :param fits: in slot, and no part of the box reaches a box standing at the centre of a
         neighbouring slot (it would have landed so among boxes)
+    :param success: in slot, and no box that stood in the container was moved more than its
+        slot's clearance (``envs.toss.IN_PLACE_TOLERANCE``): what every success rate counts
     :param failure: short reason for a release failure, empty on success
     :param mode: ``"PT"`` for a toss, ``"PP"`` for a placement
     """
@@ -50,6 +52,7 @@ class TossOutcome:
     motion_time: float = 0.0
     in_slot: bool = False
     fits: bool = False
+    success: bool = False
     failure: str = ""
     mode: str = "PT"
     extra: dict[str, float] = field(default_factory=dict)

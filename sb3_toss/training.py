@@ -686,6 +686,10 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         from sb3_toss.envs.landing import LandingReplayBuffer
 
         buffer = {"replay_buffer_class": LandingReplayBuffer}
+        if stage == "crowd":
+            # Among boxes a toss must also leave them in place; in the open container (the
+            # main stage) the two labels are the same.
+            buffer["replay_buffer_kwargs"] = {"label": "success"}
     elif config.relabel > 0 and stage == "main":
         from sb3_toss.envs.relabel import RelabelReplayBuffer
 

@@ -62,7 +62,9 @@ class CountingSimulator:
         self.keys.append((env.env_id, mode, seed))
         ok = mode == "PP" or env.cpattern in self.good
         time = 10.0 if mode == "PP" else 6.0
-        return TossOutcome(True, 0.0, 0.0, 0.3, 0.0, 0.0, motion_time=time, in_slot=ok, mode=mode)
+        return TossOutcome(
+            True, 0.0, 0.0, 0.3, 0.0, 0.0, motion_time=time, in_slot=ok, success=ok, mode=mode
+        )
 
 
 def test_evaluation_set_has_4_distinct_environments_per_cpattern():

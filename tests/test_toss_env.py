@@ -15,7 +15,7 @@ import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss.envs import scene, toss_env
 from sb3_toss.envs.robot import GraspState
 from sb3_toss.envs.scene import World
-from sb3_toss.envs.toss import execute_toss
+from sb3_toss.envs.toss import IN_PLACE_TOLERANCE, execute_toss
 from sb3_toss.envs.toss_env import ACTION_NVEC, TossEnv, action_to_angles
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
@@ -477,14 +477,28 @@ def test_episode_length_is_the_one_limit_through_gym_make():
     assert truncated == [False] * 39 + [True]
 
 
-def test_is_success_is_in_slot():
+def test_is_success_is_in_slot_with_the_other_boxes_in_place():
     e = TossEnv()
     e.reset(seed=0)
     e.action_space.seed(0)
     infos = [e.step(e.action_space.sample())[4] for _ in range(200)]
     e.close()
-    assert all(info["is_success"] is info["in_slot"] for info in infos)
+    for info in infos:
+        in_place = info["neighbour_push"] <= IN_PLACE_TOLERANCE
+        assert info["is_success"] is info["success"] is (info["in_slot"] and in_place)
     assert any(info["is_success"] for info in infos) and not all(i["is_success"] for i in infos)
+    # Some random tosses land in their slot by shoving a box out of its place: no success.
+    assert any(i["in_slot"] and not i["success"] for i in infos)
+
+
+def test_success_needs_the_other_boxes_within_their_clearance():
+    from sb3_toss.envs.toss import Landing
+
+    assert IN_PLACE_TOLERANCE == scene.SLOT_CLEARANCE == 0.006
+    at = Landing(0.0, 0.0, 0.3, in_slot=True, separated=True, push=0.006)
+    assert at.success  # a neighbour moved by exactly its clearance is still in its slot
+    assert not Landing(0.0, 0.0, 0.3, in_slot=True, separated=True, push=0.0061).success
+    assert not Landing(0.0, 0.0, 0.3, in_slot=False, separated=True, push=0.0).success
 
 
 def test_render_without_mode_returns_none(env):

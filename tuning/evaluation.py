@@ -6,7 +6,9 @@ and scores where it comes to rest,
 
 * ``f1`` (docs/design.md, section 4): 1 at the slot centre, 0 at one slot spacing or farther, linear
   between; 0 when the box ends below the placement surface (it fell off the shelf);
-* ``in_slot``: the box rests upright inside its slot (landing success);
+* ``in_slot``: the box rests upright inside its slot;
+* ``success``: in slot, and every box beside it still in its own place (what success rates
+  count everywhere);
 * ``released``: release success (the box left the gripper and travelled forward).
 
 The cases are drawn once from a seed: every C-pattern in turn (``n_cases / 12`` each, the
@@ -54,7 +56,7 @@ class EvalResult:
     """Scores of one model on the evaluation set (means over the cases).
 
     :param f1: mean placement accuracy, the tuning score
-    :param success_rate: fraction of boxes resting upright in their slot
+    :param success_rate: fraction of tosses that succeeded (``success``)
     :param release_rate: fraction of release successes
     :param n_cases: number of cases
     """
@@ -205,6 +207,7 @@ class Evaluator:
         return {
             "f1": f1,
             "in_slot": bool(outcome.in_slot),
+            "success": bool(outcome.success),
             "released": bool(outcome.released),
             "distance": distance,
             "d_z": outcome.d_z,
@@ -216,7 +219,7 @@ class Evaluator:
         n = len(rows)
         return EvalResult(
             f1=sum(r["f1"] for r in rows) / n,
-            success_rate=sum(r["in_slot"] for r in rows) / n,
+            success_rate=sum(r["success"] for r in rows) / n,
             release_rate=sum(r["released"] for r in rows) / n,
             n_cases=n,
         )

@@ -184,8 +184,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"best policy pattern: {best.name} (f1 + f2 = {best.total:.3f}); the paper found P6")
     print(
         f"simulations: {len(tasks)}; mean motion time PP {t_pp:.2f} s, PT {t_pt:.2f} s "
-        f"(PT/PP = {t_pt / t_pp:.2f}); in slot: PP {sum(r.in_slot for r in pp)}/{len(pp)}, "
-        f"PT {sum(r.in_slot for r in pt)}/{len(pt)}"
+        f"(PT/PP = {t_pt / t_pp:.2f}); succeeded (in slot, the other boxes in place): "
+        f"PP {sum(r.success for r in pp)}/{len(pp)}, PT {sum(r.success for r in pt)}/{len(pt)}"
     )
     print(f"scores CSV: {out}")
     if args.plot:

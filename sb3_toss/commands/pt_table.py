@@ -221,7 +221,7 @@ def _measure(obj_names, patterns, trials, args, tosser, paths):
     for name in obj_names:
         for pattern in patterns:
             hits = [
-                r["in_slot"] for r in rows if r["object"] == name and r["cpattern"] == pattern.name
+                r["success"] for r in rows if r["object"] == name and r["cpattern"] == pattern.name
             ]
             rates[(name, pattern.name)] = 100.0 * sum(hits) / len(hits)
     return rates, rows
