@@ -25,7 +25,7 @@ import torch as th
 from online_learners import pt_table
 
 from sb3_toss.commands.pt_table import check_output
-from sb3_toss.envs.playbook import ROUNDS, build_playbook
+from sb3_toss.envs.playbook import ROUNDS, build_playbook, check_rounds
 from sb3_toss.envs.scene import COLS, ROWS
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
@@ -52,6 +52,16 @@ def main() -> None:
     parser.add_argument("--n-jobs", type=int, default=2, help="processes building the playbook")
     parser.add_argument("--seed", type=int, default=0, help="pt-table's --seed and the build's")
     parser.add_argument(
+        "--lobs", type=int, default=0, help="steep lobs added to each combination's candidates"
+    )
+    parser.add_argument(
+        "--rounds",
+        nargs="+",
+        default=None,
+        metavar="SCENES,KEPT",
+        help="the halving's rounds, e.g. 2,8 8,3 16,1 (default the playbook's ROUNDS)",
+    )
+    parser.add_argument(
         "--save",
         default=None,
         metavar="ZIP",
@@ -60,6 +70,15 @@ def main() -> None:
     )
     args = parser.parse_args()
     try:
+        try:
+            rounds = tuple(tuple(int(v) for v in r.split(",")) for r in args.rounds or ()) or ROUNDS
+        except ValueError:
+            raise UsageError(
+                f"--rounds {' '.join(args.rounds)}: expected SCENES,KEPT pairs"
+            ) from None
+        check_rounds(rounds)
+        if args.lobs < 0:
+            raise UsageError(f"--lobs {args.lobs}: must be 0 or more")
         if args.trials < 1 or args.n_jobs < 1:
             raise UsageError(f"--trials {args.trials}, --n-jobs {args.n_jobs}: must be >= 1")
         check_output(args.save, "--save", suffixes=(".zip",))
@@ -70,7 +89,9 @@ def main() -> None:
     except UsageError as err:
         parser.exit(2, f"crowd_playbook.py: {err}\n")
     t0 = time.time()
-    book, log = build_playbook(args.model, {"object_name": obj.name}, args.seed, args.n_jobs)
+    book, log = build_playbook(
+        args.model, {"object_name": obj.name}, args.seed, args.n_jobs, rounds, lobs=args.lobs
+    )
     built = time.time() - t0
     tosses = sum(row[4] for row in log)
     print(f"playbook: {len(log)} candidates, {tosses} tosses, {built:.0f} s ({args.n_jobs} jobs)")
@@ -89,7 +110,7 @@ def main() -> None:
         scores = pt_table(m, scoring, args.seed)
         cells = " ".join(f"{100 * scores['pt'][p.name]:6.0f}" for p in ALL_CPATTERNS)
         print(f"{name:20} {100 * scores['pt_mean']:5.1f} {scores['spearman']:5.2f}  {cells}")
-    print(f"({time.time() - t0:.0f} s; halving rounds {list(ROUNDS)}; {args.trials} per pattern)")
+    print(f"({time.time() - t0:.0f} s; halving rounds {list(rounds)}; {args.trials} per pattern)")
 
 
 if __name__ == "__main__":

@@ -2,10 +2,10 @@
 
 For every slot of the grid and every number of movable neighbours its walls allow (1 to 4),
 the model's own deterministic tosses there (with a trained ranker, its choices among the
-critic's best) are the candidates; successive halving tosses
-each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
-further slots filled, a fresh grasp per toss) and keeps the candidates that landed most
-often, until one is left. It acts for the model wherever that many boxes stand beside
+critic's best) and as many steep lobs onto the slot are the candidates; successive halving
+tosses each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
+further slots filled, a fresh grasp per toss) and keeps the candidates that succeeded most
+often (in the slot, the other boxes in place), until one is left. It acts for the model wherever that many boxes stand beside
 that slot, whatever the grasp (``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
 Every combination has its own seed, so the result does not depend on the worker count.
 """
@@ -24,12 +24,15 @@ from sb3_toss.patterns import ALL_CPATTERNS, CPattern, parse_cpattern, side_kind
 from .scene import COLS, ROWS
 from .toss_env import ACTION_NVEC
 
-#: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept)
-ROUNDS = ((4, 8), (8, 3), (16, 1))
+#: Successive halving: (new scenes every surviving candidate is tossed in, candidates kept).
+#: Two scenes in the first round pay for the steep lobs among the candidates: on O1's model
+#: they chose as well as four (``benchmarks/crowd_playbook.py --rounds``)
+ROUNDS = ((2, 8), (8, 3), (16, 1))
 #: A longer last round: a better choice (``benchmarks/playbook_rounds.py``) at about 6,000
 #: more tosses, more than a training run's 15 minutes leave room for (``playbook_rounds``)
 LONG_ROUNDS = ((4, 8), (8, 3), (48, 1))
-#: Deterministic tosses of the model that make the candidates (distinct ones are kept)
+#: Deterministic tosses of the model that make the candidates (distinct ones are kept); a
+#: run's playbook adds as many steep lobs (``TrainConfig.playbook_lobs``)
 CANDIDATES = 32
 #: Crowd-stage tosses from which a run builds the full playbook (the protocol's 200 crowd
 #: episodes of 30); a shorter crowd stage builds a proportionally smaller one
@@ -134,20 +137,41 @@ def model_candidates(
     return list(seen)
 
 
+def playbook_candidates(
+    slot: tuple[int, int], name: str, seed: int, n_candidates: int, n_lobs: int = 0
+) -> list[tuple[int, ...]]:
+    """A combination's candidates: the worker's model's own (:func:`model_candidates`), then
+    up to ``n_lobs`` steep lobs onto the slot (:func:`~sb3_toss.envs.ballistic.steep_lobs`,
+    the same for every pattern of the slot) that the model did not choose itself. The model
+    learns its tosses in the open container, where a flat toss lands as well as a steep one;
+    between boxes a box that arrives steeply slides less into them."""
+    own = model_candidates(slot, name, seed, n_candidates)
+    if n_lobs < 1:
+        return own
+    from .ballistic import steep_lobs
+    from .robot import plane_distance
+    from .scene import ARM_BASE_XY
+
+    distance = plane_distance(worker_env().world.grid.slot_center(*slot), ARM_BASE_XY)
+    lob_seed = int(np.random.SeedSequence([seed, *slot]).generate_state(1)[0])
+    lobs = (tuple(int(v) for v in a) for a in steep_lobs(distance, n_lobs, lob_seed))
+    return list(dict.fromkeys([*own, *lobs]))
+
+
 def worker_env():
     """The ``TossEnv`` of this worker process (:func:`init_worker`)."""
     return _WORKER["env"]
 
 
-def choose(job: tuple[tuple[int, int], str, int, tuple, int]) -> tuple[Any, ...]:
-    """One combination's halving, for a job (slot, pattern name, seed, rounds, candidates):
-    (slot, pattern name, log rows, chosen 0-based bins)."""
-    slot, name, seed, rounds, n_candidates = job
+def choose(job: tuple[tuple[int, int], str, int, tuple, int, int]) -> tuple[Any, ...]:
+    """One combination's halving, for a job (slot, pattern name, seed, rounds, candidates,
+    steep lobs): (slot, pattern name, log rows, chosen 0-based bins)."""
+    slot, name, seed, rounds, n_candidates, n_lobs = job
     model, env = _WORKER["model"], _WORKER["env"]
     start = np.asarray(model.q_net.action_start)
     options = {"slot": slot, "cpattern": name}
     candidates: dict[tuple[int, ...], list[bool]] = {
-        a: [] for a in model_candidates(slot, name, seed, n_candidates)
+        a: [] for a in playbook_candidates(slot, name, seed, n_candidates, n_lobs)
     }
     alive = list(candidates)
     for n_scenes, keep in rounds:
@@ -174,6 +198,7 @@ def build_playbook(
     rounds: Sequence[tuple[int, int]] = ROUNDS,
     candidates: int = CANDIDATES,
     on_done: Callable[[int, int], None] | None = None,
+    lobs: int = 0,
 ) -> tuple[np.ndarray, list[tuple]]:
     """The playbook of a saved model: (rows * cols, :data:`MOST_BESIDE`, n_branches) 0-based
     bins, -1 where a slot allows fewer boxes beside it, and the log (:data:`LOG_COLUMNS`).
@@ -186,13 +211,16 @@ def build_playbook(
     :param rounds: see :data:`ROUNDS`
     :param candidates: deterministic tosses that make the candidates (:data:`CANDIDATES`)
     :param on_done: called with (combinations done, all) after each
+    :param lobs: steep lobs added to each combination's candidates (:func:`playbook_candidates`)
     """
     check_rounds(rounds)
     if candidates < 1:
         raise UsageError(f"playbook candidates={candidates}: must be at least 1")
     # Long enough for every candidate of a round in one scene.
-    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + 1)
-    jobs = [(slot, p.name, seed, tuple(rounds), candidates) for slot, p in combinations()]
+    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + lobs + 1)
+    if lobs < 0:
+        raise UsageError(f"playbook lobs={lobs}: must be 0 or more")
+    jobs = [(slot, p.name, seed, tuple(rounds), candidates, lobs) for slot, p in combinations()]
     book = np.full((ROWS * COLS, MOST_BESIDE, len(ACTION_NVEC)), -1, dtype=np.int64)
     log: list[tuple] = []
 

@@ -341,6 +341,8 @@ def build_report(
     differences += [
         "Our tosser lands fewer boxes in their slots than the paper's (the README's "
         "'What falls short'); Table I, Fig. 5b and Table II follow from it.",
+        "A toss or placement succeeds only if the box rests upright in its slot and no box "
+        "already in the container moved by more than its slot's clearance (6 mm).",
         "Times are simulated motion time, not a real robot's.",
     ]
     if quick:

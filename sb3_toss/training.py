@@ -97,6 +97,7 @@ _BOOLS = (
     "aimed_training",
     "crowd_value",
     "crowd_touch",
+    "playbook_lobs",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -283,6 +284,10 @@ class TrainConfig:
         ending in one kept (``None``: ``sb3_toss.envs.playbook.ROUNDS``; ``LONG_ROUNDS``,
         ``[[4, 8], [8, 3], [48, 1]]``, chooses better at about 6,000 more tosses, which do
         not fit 15 minutes on two cores)
+    :param playbook_lobs: the playbook's candidates hold, besides the model's own, as many
+        steep lobs onto the slot (``sb3_toss.envs.ballistic.steep_lobs``): between boxes a box
+        that drops steeply slides less into them (Table I's mean +5 to +12 points on three
+        models, ``benchmarks/crowd_playbook.py --lobs 32``)
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -332,6 +337,7 @@ class TrainConfig:
     crowd_pick: str = "ranker"
     crowd_playbook: bool | None = None
     playbook_rounds: tuple[tuple[int, int], ...] | None = None
+    playbook_lobs: bool = True
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -893,6 +899,7 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mode
             rounds=rounds,
             candidates=candidates,
             on_done=on_done,
+            lobs=candidates if config.playbook_lobs else 0,
         )
     finally:
         if bar is not None:

@@ -106,10 +106,10 @@ def test_by_default_every_crowd_stage_that_trains_the_ranker_builds_a_playbook()
 
 def test_a_shorter_crowd_stage_builds_a_proportionally_smaller_playbook():
     # The protocol's 200 crowd episodes of 30 tosses, and more: the full halving.
-    assert scaled(6000) == (32, ROUNDS) == (32, ((4, 8), (8, 3), (16, 1)))
+    assert scaled(6000) == (32, ROUNDS) == (32, ((2, 8), (8, 3), (16, 1)))
     assert scaled(60_000) == scaled(6000)
-    # Half: 16 candidates, 2 / 4 / 8 scenes (the same candidates kept).
-    assert scaled(3000) == (16, ((2, 8), (4, 3), (8, 1)))
+    # Half: 16 candidates, 1 / 4 / 8 scenes (the same candidates kept).
+    assert scaled(3000) == (16, ((1, 8), (4, 3), (8, 1)))
     # README's first command, 4 crowd episodes: a share of 0.02 rounds every size down to
     # its floor, two candidates and one scene a round.
     assert scaled(120) == (2, ((1, 8), (1, 3), (1, 1)))
@@ -162,3 +162,32 @@ def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_
     one, _ = build_playbook(path, kwargs, config.seed, n_jobs=1, rounds=[(1, 1)])
     two, _ = build_playbook(path, kwargs, config.seed, n_jobs=2, rounds=[(1, 1)])
     np.testing.assert_array_equal(one, two)
+
+
+def test_the_candidates_add_steep_lobs_onto_the_slot(playbook_model, tmp_path):
+    from sb3_toss.envs.ballistic import steep_lobs
+    from sb3_toss.envs.robot import plane_distance
+    from sb3_toss.envs.scene import ARM_BASE_XY, Grid
+
+    model, _ = playbook_model
+    path = str(tmp_path / "model.zip")
+    model.save(path)
+    kwargs = {"object_name": "O1", "arm": "hand"}
+    _, plain = build_playbook(path, kwargs, 5, rounds=[(1, 1)], candidates=1)
+    _, with_lobs = build_playbook(path, kwargs, 5, rounds=[(1, 1)], candidates=1, lobs=2)
+    by_combination = pd.DataFrame(with_lobs).groupby([0, 1, 2])[3].apply(list)
+    own = pd.DataFrame(plain).groupby([0, 1, 2])[3].apply(list)
+    assert (own.map(len) == 1).all()
+    for (row, col, name), actions in by_combination.items():
+        # The model's own toss first, then the slot's two steepest aimed lobs, once each.
+        distance = plane_distance(Grid(O1).slot_center(row, col), ARM_BASE_XY)
+        seed = int(np.random.SeedSequence([5, row, col]).generate_state(1)[0])
+        lobs = [" ".join(map(str, a)) for a in steep_lobs(distance, 2, seed)]
+        assert actions == list(dict.fromkeys([*own[(row, col, name)], *lobs]))
+        assert len(lobs) == 2
+    with pytest.raises(UsageError, match="lobs=-1"):
+        build_playbook(path, kwargs, 5, lobs=-1)
+    config = TrainConfig(playbook_lobs=False)
+    assert TrainConfig().playbook_lobs and not config.playbook_lobs
+    with pytest.raises(UsageError, match="playbook_lobs"):
+        TrainConfig(playbook_lobs=1)

@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     frames[0].save(out, save_all=True, append_images=frames[1:], duration=1000 // args.fps, loop=0)
     print(
         f"{info['cpattern']} slot {info['slot']}: released={outcome.released} "
-        f"in_slot={outcome.in_slot} d_x={outcome.d_x:.3f} d_y={outcome.d_y:.3f}"
+        f"in_slot={outcome.in_slot} success={outcome.success} d_x={outcome.d_x:.3f} d_y={outcome.d_y:.3f}"
     )
     print(f"{len(frames)} frames -> {out}")
     return 0
