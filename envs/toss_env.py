@@ -26,8 +26,9 @@ from .toss import execute_toss
 # uniformly random actions land on the container area from a tool-down release.
 # A grid 30 degrees wider at each end holds steep lobs to the far rows. Among boxes they land
 # 13-15 points more often there with the gripper clear of the boxes, but many others bring
-# the driven gripper down onto the boxes beside the slot, which nothing yet counts as a
-# failure (``benchmarks/steep_lobs.py``, README "Steep lobs on a wider grid").
+# the driven gripper down onto the boxes beside the slot and press them into the shelf
+# (``benchmarks/steep_lobs.py``, README "Steep lobs on a wider grid"). A model records the
+# grid it was trained on (``sb3_toss.models.TOSS_GRID``) and is refused on another.
 ACTION_NVEC = (28, 22, 16, 21, 15, 18)
 ACTION_RANGES_DEG = (
     (-160.0, -120.0),  # start, joint 2 (shoulder)

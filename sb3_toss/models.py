@@ -26,6 +26,9 @@ from sb3_toss.errors import UsageError, first_line
 
 #: The attribute, saved with a model sb3-toss trains, that names the box it was trained on
 TOSS_OBJECT = "toss_object"
+#: The attribute, saved likewise, that records the action grid its bins mean (bins per
+#: factor and each factor's range in degrees): a model acts on no other grid
+TOSS_GRID = "toss_grid"
 
 # Constructor settings read back from the JSON (all plain numbers and strings).
 _SETTINGS = (
@@ -37,7 +40,7 @@ _SETTINGS = (
 # Counters a resumed run continues from.
 _COUNTERS = (
     "num_timesteps", "_total_timesteps", "_n_updates", "_n_calls", "_episode_num",
-    "exploration_rate", "_current_progress_remaining", TOSS_OBJECT,
+    "exploration_rate", "_current_progress_remaining", TOSS_OBJECT, TOSS_GRID,
 )  # fmt: skip
 # What reading a damaged or crafted archive's weights raises (torch refuses pickled code).
 _UNREADABLE = (
@@ -112,11 +115,14 @@ def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu"
         raise UsageError(f"model file {str(path)!r} not found")
     if trusted:
         try:
-            return BranchingDQN.load(path, device=device)
+            model = BranchingDQN.load(path, device=device)
         except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
             raise UsageError(f"{path}: not a BranchingDQN model ({first_line(exc)})") from None
+        check_toss_grid(getattr(model, TOSS_GRID, None), str(path))
+        return model
     raw = _read_raw(path)
     data = _plain(raw)
+    check_toss_grid(data.get(TOSS_GRID), str(path))
     observation_space, action_space = _toss_spaces(raw, path)
     kwargs = data.get("policy_kwargs") or {}
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(_POLICY_KWARGS):
@@ -163,6 +169,26 @@ def restore(model: Any, path: str | Path, data: dict[str, Any] | None = None) ->
     for key in _COUNTERS:
         if key in data:
             setattr(model, key, data[key])
+
+
+def toss_grid() -> dict[str, list]:
+    """This version's action grid, as :data:`TOSS_GRID` records it."""
+    from sb3_toss.envs.toss_env import ACTION_NVEC, ACTION_RANGES_DEG
+
+    return {"nvec": list(ACTION_NVEC), "ranges_deg": [list(r) for r in ACTION_RANGES_DEG]}
+
+
+def check_toss_grid(record: Any, source: str) -> None:
+    """Refuse a model whose recorded action grid is not this version's (a model with no
+    record was trained before grids were recorded, on this one)."""
+    if record is None:
+        return
+    if record != toss_grid():
+        ranges = record.get("ranges_deg") if isinstance(record, dict) else record
+        raise UsageError(
+            f"{source} was trained on the action grid {ranges} (degrees), not this version's "
+            f"{toss_grid()['ranges_deg']}: its bins would toss other angles"
+        )
 
 
 def check_trained_object(model: Any, name: str, source: str) -> None:

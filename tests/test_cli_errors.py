@@ -37,7 +37,7 @@ def workdir(tmp_path_factory) -> Path:
     expected, a garbage .zip, bad configs, a run folder, and a model trained for O2."""
     from sb3_toss.bdqn import BranchingDQN
     from sb3_toss.envs.toss_env import TossEnv
-    from sb3_toss.models import TOSS_OBJECT
+    from sb3_toss.models import TOSS_GRID, TOSS_OBJECT, toss_grid
 
     root = tmp_path_factory.mktemp("cli")
     (root / "afile").write_text("a regular file\n")
@@ -50,6 +50,11 @@ def workdir(tmp_path_factory) -> Path:
     model = BranchingDQN("MlpPolicy", env, learning_starts=10**6, buffer_size=10)
     setattr(model, TOSS_OBJECT, {"name": "O2", "size_mm": [65.0, 30.0, 93.0]})
     model.save(root / "o2.zip")
+    # The same model recorded as made on a grid 30 degrees wider at each end.
+    wide = toss_grid()
+    wide["ranges_deg"] = [[lo - 30.0, hi + 30.0] for lo, hi in wide["ranges_deg"]]
+    setattr(model, TOSS_GRID, wide)
+    model.save(root / "wide.zip")
     env.close()
     return root
 
@@ -127,6 +132,8 @@ CASES = [
     ("render --model missing.zip", "missing.zip"),
     ("render --model bad.zip", "bad.zip"),
     ("render --model o2.zip", "trained for O2"),
+    ("render --object O2 --model wide.zip", "action grid [[-190.0, -90.0]"),
+    ("pt-table --models O2=wide.zip --object O2", "not this version's"),
     # pt-table
     ("pt-table --model o2.zip --trials 0", "--trials 0"),
     ("pt-table --model o2.zip --trials 100000000000000000000", "--trials 1000000"),
@@ -284,3 +291,22 @@ def test_the_safe_load_acts_like_sb3s_load(workdir):
     assert np.array_equal(safe.predict(obs, deterministic=True)[0], full.predict(obs)[0])
     assert safe.toss_object == {"name": "O2", "size_mm": [65.0, 30.0, 93.0]}
     assert os.path.getsize(workdir / "o2.zip") > 0
+
+
+def test_a_model_records_its_action_grid_and_is_refused_on_another(workdir, tmp_path):
+    from sb3_toss.envs.toss_env import ACTION_RANGES_DEG, TossEnv
+    from sb3_toss.errors import UsageError
+    from sb3_toss.models import load_toss_model, toss_grid
+    from sb3_toss.training import TrainConfig, build_model
+
+    assert toss_grid()["ranges_deg"][0] == list(ACTION_RANGES_DEG[0]) == [-160.0, -120.0]
+    env = TossEnv()
+    model = build_model(TrainConfig(), env)
+    env.close()
+    model.save(tmp_path / "m.zip")
+    for trusted in (False, True):
+        assert load_toss_model(tmp_path / "m.zip", trusted=trusted).toss_grid == toss_grid()
+        # A model from before grids were recorded was made on this one.
+        assert load_toss_model(workdir / "o2.zip", trusted=trusted) is not None
+        with pytest.raises(UsageError, match=r"wide.zip was trained on the action grid"):
+            load_toss_model(workdir / "wide.zip", trusted=trusted)
