@@ -300,7 +300,7 @@ def test_a_model_records_its_action_grid_and_is_refused_on_another(workdir, tmp_
     from sb3_toss.training import TrainConfig, build_model
 
     assert toss_grid()["ranges_deg"][0] == list(ACTION_RANGES_DEG[0]) == [-160.0, -120.0]
-    env = TossEnv()
+    env = TossEnv(observe_neighbours=True)  # the default run's crowd ranker reads them
     model = build_model(TrainConfig(), env)
     env.close()
     model.save(tmp_path / "m.zip")
