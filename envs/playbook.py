@@ -5,8 +5,9 @@ the model's own deterministic tosses there (with a trained ranker, its choices a
 critic's best) and as many steep lobs onto the slot are the candidates; successive halving
 tosses each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
 further slots filled, a fresh grasp per toss) and keeps the candidates that succeeded most
-often (in the slot, the other boxes in place), until one is left. It acts for the model wherever that many boxes stand beside
-that slot, whatever the grasp (``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
+often (in the slot, the other boxes in place), until one is left. It acts for the model
+wherever that many boxes stand beside that slot, whatever the grasp
+(``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
 Every combination has its own seed, so the result does not depend on the worker count.
 """
 
@@ -216,10 +217,10 @@ def build_playbook(
     check_rounds(rounds)
     if candidates < 1:
         raise UsageError(f"playbook candidates={candidates}: must be at least 1")
-    # Long enough for every candidate of a round in one scene.
-    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + lobs + 1)
     if lobs < 0:
         raise UsageError(f"playbook lobs={lobs}: must be 0 or more")
+    # Long enough for every candidate of a round in one scene.
+    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + lobs + 1)
     jobs = [(slot, p.name, seed, tuple(rounds), candidates, lobs) for slot, p in combinations()]
     book = np.full((ROWS * COLS, MOST_BESIDE, len(ACTION_NVEC)), -1, dtype=np.int64)
     log: list[tuple] = []
