@@ -733,6 +733,20 @@ def test_cli_render_writes_a_gif(tmp_path):
         assert gif.n_frames > 3
 
 
+def test_cli_render_acts_with_the_default_runs_model(tmp_path, run_cli):
+    from sb3_toss.training import TrainConfig, build_model
+
+    # The default run's model has a crowd ranker, which reads the boxes around the slot.
+    env = TossEnv(observe_neighbours=True)
+    build_model(TrainConfig(), env).save(tmp_path / "model.zip")
+    env.close()
+    out = tmp_path / "toss.gif"
+    args = ("--model", tmp_path / "model.zip", "--fps", "10", "--arm", "hand", "--out", out)
+    result = run_cli("render", *args)
+    assert result.returncode == 0, result.stderr
+    assert "success=" in result.stdout and out.stat().st_size > 0
+
+
 def test_eval_callback_logs_the_success_rate(tmp_path):
     import pandas as pd
     from stable_baselines3.common.callbacks import EvalCallback

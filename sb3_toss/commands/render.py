@@ -40,18 +40,26 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from sb3_toss.envs.toss import execute_toss
-    from sb3_toss.envs.toss_env import TossEnv, action_to_angles
+    from sb3_toss.envs.toss_env import TossEnv, action_to_angles, observes_neighbours
 
-    env = TossEnv(object_name=args.object, cpattern=args.cpattern, arm=args.arm)
+    model = None
+    if args.model is not None:
+        from sb3_toss.envs.arrangement import check_model
+        from sb3_toss.models import check_trained_object
+
+        model = model_loader(args)(args.model)
+        check_model(model, args.model)
+        check_trained_object(model, get_object(args.object).name, args.model)
+    # A model with a crowd ranker (the default run's) reads the boxes around the slot.
+    env = TossEnv(
+        object_name=args.object,
+        cpattern=args.cpattern,
+        arm=args.arm,
+        observe_neighbours=observes_neighbours(model),
+    )
     try:
         obs, info = env.reset(seed=args.seed)
-        if args.model is not None:
-            from sb3_toss.envs.arrangement import check_model
-            from sb3_toss.models import check_trained_object
-
-            model = model_loader(args)(args.model)
-            check_model(model, args.model)
-            check_trained_object(model, env.obj.name, args.model)
+        if model is not None:
             action, _ = model.predict(obs, deterministic=True)
         else:
             env.action_space.seed(args.seed)
@@ -79,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     frames[0].save(out, save_all=True, append_images=frames[1:], duration=1000 // args.fps, loop=0)
     print(
         f"{info['cpattern']} slot {info['slot']}: released={outcome.released} "
-        f"in_slot={outcome.in_slot} success={outcome.success} d_x={outcome.d_x:.3f} d_y={outcome.d_y:.3f}"
+        f"in_slot={outcome.in_slot} success={outcome.success} "
+        f"d_x={outcome.d_x:.3f} d_y={outcome.d_y:.3f}"
     )
     print(f"{len(frames)} frames -> {out}")
     return 0
