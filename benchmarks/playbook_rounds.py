@@ -1,8 +1,9 @@
 """
 Which successive-halving schedule picks the crowd playbook's best toss, and at what cost?
 
-For every (slot, C-pattern) of the playbook, the model's own candidates (as the playbook
-builds them) go through each schedule. A toss's outcome is a function of the combination,
+For every (slot, C-pattern) of the playbook, its candidates as a run's playbook builds them
+(the model's own tosses and as many steep lobs) go through each schedule, each toss counted
+as the playbook counts it (``success``: in the slot, the other boxes in place). A toss's outcome is a function of the combination,
 the scene's index and the action: the scene's seed fixes the boxes and the grasp, so every
 schedule is scored on the same tosses where they overlap, and the simulator tosses each
 (scene, action) once. Each schedule's winner is then tossed in the same held-out scenes.
@@ -13,7 +14,7 @@ schedule costs a playbook build.
 Usage::
 
     python benchmarks/playbook_rounds.py report/seed0/runs/O1/model.zip --object O1 \\
-        --schedules 4,8/8,3/16,1 4,8/8,3/48,1 16:4,8/8,3/48,1 --held-out 48
+        --schedules 2,8/8,3/16,1 2,8/8,3/48,1 16:2,8/8,3/48,1 --held-out 48
 """
 
 import argparse
@@ -33,7 +34,8 @@ SELECT, HELD_OUT = 1, 999
 
 def parse_schedule(text: str, candidates: int) -> tuple[int, tuple[tuple[int, int], ...]]:
     """``"16:4,8/8,3/48,1"`` -> (16, ((4, 8), (8, 3), (48, 1))): the model's tosses that make
-    the candidates (``candidates`` without the prefix), then (scenes, kept) per round."""
+    the candidates, and as many steep lobs (``candidates`` without the prefix), then
+    (scenes, kept) per round."""
     try:
         head, _, body = text.rpartition(":")
         n = int(head) if head else candidates
@@ -54,8 +56,11 @@ def score(job: tuple) -> tuple[list[float], list[int]]:
     env = playbook.worker_env()
     index = ALL_CPATTERNS.index(parse_cpattern(name))
     options = {"slot": slot, "cpattern": name}
-    # Fewer of the model's tosses are the first of the same scenes: a subset of the candidates.
-    orders = {n: playbook.model_candidates(slot, name, seed, n) for n in {n for n, _ in schedules}}
+    # Fewer of the model's tosses are the first of the same scenes, and fewer lobs the
+    # steepest of the same: a subset of the candidates.
+    orders = {
+        n: playbook.playbook_candidates(slot, name, seed, n, n) for n in {n for n, _ in schedules}
+    }
     outcomes: dict[tuple, bool] = {}
 
     def toss(base: int, scene: int, action: tuple[int, ...]) -> bool:
@@ -63,7 +68,7 @@ def score(job: tuple) -> tuple[list[float], list[int]]:
         if key not in outcomes:
             state = np.random.SeedSequence([seed, base, *slot, index, scene]).generate_state(1)
             env.reset(seed=int(state[0]), options=options)
-            outcomes[key] = bool(env.step(np.asarray(action))[4]["in_slot"])
+            outcomes[key] = bool(env.step(np.asarray(action))[4]["success"])
         return outcomes[key]
 
     rates, costs = [], []
@@ -90,7 +95,7 @@ def main() -> None:
     parser.add_argument(
         "--schedules",
         nargs="+",
-        default=["4,8/8,3/16,1", "4,8/8,3/48,1"],
+        default=["2,8/8,3/16,1", "2,8/8,3/48,1"],
         help="halving schedules, each [candidates:]scenes,kept/... (the first is the "
         "baseline; candidates: --candidates unless given)",
     )
