@@ -29,6 +29,7 @@ from scipy.stats import ks_2samp
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss.envs.scene import PEDESTAL_HEIGHT
+from sb3_toss.envs.toss import PATH_BLOCKED
 from sb3_toss.objects import get_object
 
 GOAL_RELEASE_ERROR = 0.02
@@ -75,6 +76,8 @@ def compare(hand: list[dict], full: list[dict]) -> dict:
     for h, f in zip(hand, full, strict=True):
         if "slipped" in h["failure"] or "slipped" in f["failure"]:
             continue  # a slipping box has no release state to compare
+        if PATH_BLOCKED in (h["failure"], f["failure"]):
+            continue  # nor has a swing refused before it started
         (ph, vh), (pf, vf) = release(h), release(f)
         pos_err.append(np.linalg.norm(ph - pf) / np.linalg.norm(pf - base))
         vel_err.append(np.linalg.norm(vh - vf) / max(np.linalg.norm(vf), 1e-9))

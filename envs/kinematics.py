@@ -114,6 +114,39 @@ def swing_frames(
     return pos, rot, lin, ang, quat
 
 
+def joint_origins(
+    q: np.ndarray, base_position: tuple = (0.0, 0.0, 0.0), base_yaw: float = 0.0
+) -> np.ndarray:
+    """Origins of the DH frames 1 to 6 (shoulder to flange) for every row of ``q``, in the
+    frame where the base stands at ``base_position`` with yaw ``base_yaw``; shape (N, 6, 3)."""
+    q = np.atleast_2d(q)
+    n = len(q)
+    t = np.broadcast_to(dh_transform(base_yaw, 0.0, 0.0, 0.0), (n, 4, 4)).copy()
+    t[:, :3, 3] = base_position
+    out = np.empty((n, 6, 3))
+    link = np.zeros((n, 4, 4))
+    link[:, 3, 3] = 1.0
+    for i in range(6):
+        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
+        ca, sa = math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i])
+        link[:, 0, 0], link[:, 0, 1], link[:, 0, 2], link[:, 0, 3] = (
+            ct,
+            -st * ca,
+            st * sa,
+            DH_A[i] * ct,
+        )
+        link[:, 1, 0], link[:, 1, 1], link[:, 1, 2], link[:, 1, 3] = (
+            st,
+            ct * ca,
+            -ct * sa,
+            DH_A[i] * st,
+        )
+        link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa, ca, DH_D[i]
+        t = t @ link
+        out[:, i] = t[:, :3, 3]
+    return out
+
+
 @functools.lru_cache(maxsize=256)
 def _swing_constants(
     q1: float, q5: float, q6: float, base_position: tuple, base_yaw: float

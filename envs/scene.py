@@ -17,6 +17,7 @@ SHELF_HEIGHT = 0.30  # placement surface (docs/design.md, section 1)
 PEDESTAL_HEIGHT = 0.40
 WALL_THICKNESS = 0.02
 WALL_HEIGHT = 0.06
+SHELF_MARGIN = 0.10  # shelf beyond the container's walls on every side
 ROWS, COLS = 4, 5
 # Free space around a box in its slot, per side: tight enough that neighbours matter.
 SLOT_CLEARANCE = 0.006
@@ -131,8 +132,7 @@ class World:
         h = SHELF_HEIGHT
         static((0.16, 0.16, h / 2), (PICK_STATION[0], PICK_STATION[1], h / 2), rgba=SHELF_COLOR)
         (x0, y0), (sx, sy) = self.grid.inner_min, self.grid.inner_size
-        t = WALL_THICKNESS
-        margin = 0.10
+        t, margin = WALL_THICKNESS, SHELF_MARGIN
         self.shelf = static(
             (sx / 2 + t + margin, sy / 2 + t + margin, h / 2),
             (x0 + sx / 2, y0 + sy / 2, h / 2),

@@ -11,7 +11,17 @@ import numpy as np
 from sb3_toss.objects import BoxObject
 from sb3_toss.outcome import TossOutcome
 
-from .robot import PAD_FRICTION, GraspState, grip_force, gripper_time, swing, transfer_time
+from .keepout import path_is_clear
+from .kinematics import GRASP_DEPTH, swing_frames
+from .robot import (
+    HAND_EXTENT,
+    PAD_FRICTION,
+    GraspState,
+    grip_force,
+    gripper_time,
+    swing,
+    transfer_time,
+)
 from .scene import SHELF_HEIGHT, SLOT_CLEARANCE, World
 
 # Arm configuration above the pick station (joints 1-6, rad): every task starts and ends
@@ -21,6 +31,8 @@ PICK_STROKE = 0.10  # straight-line approach to and lift from the pick station (
 CARTESIAN_SPEED = 0.25  # m/s for the short straight-line moves near the pick station
 #: ``TossOutcome.failure`` of a box that moved in the hand before release (a weak grip)
 SLIPPED = "slipped before release"
+#: The failure of a swing that :func:`~sb3_toss.envs.keepout.path_is_clear` rejects
+PATH_BLOCKED = "path meets the container"
 #: The farthest a box already in the container may be moved by a placement or toss that
 #: still succeeds (m): its slot's clearance, beyond which its side leaves its slot's
 #: footprint. A box landed in its slot by shoving a neighbour out of place has not arranged it.
@@ -169,6 +181,53 @@ def measure_landing(
     )
 
 
+def refused(
+    world: World,
+    slot: tuple[int, int],
+    direction: np.ndarray,
+    q_start: np.ndarray,
+    box_in_grasp: tuple[np.ndarray, np.ndarray],
+    motion_time: float,
+    swing_time: float,
+) -> TossOutcome:
+    """The outcome of a swing rejected before it starts: nothing moves, and the box is
+    counted where the arm would have held it at the start angles, never released."""
+    sim, obj = world.sim, world.obj
+    pos, rot, *_ = swing_frames(
+        q_start[None, :], np.zeros((1, 6)), tuple(world.arm.base), world.arm.yaw
+    )
+    grasp_pos = pos[0] + rot[0][:, 2] * GRASP_DEPTH
+    centre = grasp_pos + rot[0] @ box_in_grasp[0]
+    box_rot = rot[0] @ sim.rotation(box_in_grasp[1])
+    delta = centre[:2] - world.grid.slot_center(*slot)
+    landing = Landing(
+        dx=float(delta @ direction),
+        dy=float(delta @ np.array([-direction[1], direction[0]])),
+        d_z=round(float(centre[2] - np.abs(box_rot[2]) @ np.asarray(obj.half_extents)), 2),
+        in_slot=False,
+        separated=False,
+        push=0.0,
+    )
+    return landing.outcome(
+        world,
+        {},
+        set(),
+        0.0,
+        0.0,
+        False,
+        motion_time,
+        PATH_BLOCKED,
+        "PT",
+        {  # the keys of a toss's, in its order
+            "release_speed": 0.0,
+            **{f"release_{a}": float(v) for a, v in zip("xyz", centre, strict=True)},
+            **{f"release_v{a}": 0.0 for a in "xyz"},
+            "flight_time": 0.0,
+            "swing_time": swing_time,
+        },
+    )
+
+
 def execute_toss(
     world: World,
     slot: tuple[int, int],
@@ -196,9 +255,30 @@ def execute_toss(
     q_release = arm.configuration(q1, np.asarray(release_angles, dtype=float))
     profile = swing(q_start, q_release)
     box = world.held_box
+    rel = box_in_grasp(obj, grasp, sim)
+    q_stop, _ = profile.sample(profile.stop_time)
+    motion_time = (
+        pick_time(obj)
+        + transfer_time(Q_PICK, q_start)
+        + profile.stop_time
+        + transfer_time(q_stop, Q_PICK)
+    )
+    rel_rot = sim.rotation(rel[1])
+    direction = arm.toss_direction(q1)
+    if not path_is_clear(
+        profile,
+        dt,
+        tuple(arm.base),
+        arm.yaw,
+        HAND_EXTENT,
+        (rel[0], rel_rot),
+        obj,
+        grid,
+        set(neighbours),
+    ):
+        return refused(world, slot, direction, q_start, rel, motion_time, profile.release_time)
 
     arm.reset(q_start, finger_half=obj.depth / 2 + 0.001)
-    rel = box_in_grasp(obj, grasp, sim)
     arm.attach(box, rel, 2.0 * PAD_FRICTION * grip_force(grasp.width, obj.depth))
     sim.wake(box)
     start_xy = {b: sim.pose(b)[0][:2] for b in neighbours.values()}
@@ -220,7 +300,6 @@ def execute_toss(
     box_pos, _ = sim.pose(box)
     slipped = float(np.linalg.norm(box_pos - expected)) > settings.slip_tolerance
     release_vel, _ = sim.velocity(box)
-    direction = arm.toss_direction(q1)
     lateral = np.array([-direction[1], direction[0], 0.0])
     forward_speed = float(release_vel[:2] @ direction)
     arm.release()
@@ -275,13 +354,6 @@ def execute_toss(
         failure = "not tossed forward"
     elif not landing.separated:
         failure = "did not leave the gripper"
-    q_stop, _ = profile.sample(profile.stop_time)
-    motion_time = (
-        pick_time(obj)
-        + transfer_time(Q_PICK, q_start)
-        + profile.stop_time
-        + transfer_time(q_stop, Q_PICK)
-    )
     return landing.outcome(
         world,
         neighbours,

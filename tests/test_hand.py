@@ -12,7 +12,7 @@ from sb3_toss.envs.arrangement import Simulator
 from sb3_toss.envs.place import execute_place, grasp_forward
 from sb3_toss.envs.robot import GraspState, Hand, swing
 from sb3_toss.envs.scene import World
-from sb3_toss.envs.toss import execute_toss
+from sb3_toss.envs.toss import PATH_BLOCKED, execute_toss
 from sb3_toss.envs.toss_env import TossEnv
 from sb3_toss.objects import get_object
 
@@ -262,6 +262,8 @@ def test_fast_toss_releases_as_the_full_arm_does():
     for h, f in zip(hand, full, strict=True):
         if "slipped" in h["failure"] or "slipped" in f["failure"]:
             continue
+        if PATH_BLOCKED in (h["failure"], f["failure"]):
+            continue  # never swung
         vh = np.array([h[f"release_v{a}"] for a in "xyz"])
         vf = np.array([f[f"release_v{a}"] for a in "xyz"])
         errors.append(np.linalg.norm(vh - vf) / np.linalg.norm(vf))

@@ -1,0 +1,102 @@
+"""
+What the keep-out check refuses, and what a swing it refuses would have done.
+
+Random tosses of O1, on the env's action grid and on one 30 degrees wider at each end, in
+the open container and among boxes (the crowd playbook's scenes), with the fast toss's hand
+and with the full arm. Each set is run twice in the same process: as the simulator tosses
+(swings that would meet the container refused before they start,
+:func:`sb3_toss.envs.keepout.path_is_clear`) and with the check switched off, the baseline.
+Printed per set: refused swings, tosses in which the robot touched the shelf, a wall or a
+box in the container (watched after every physics step), boxes left more than 5 mm inside
+the shelf, and successes.
+
+Usage::
+
+    python benchmarks/keep_out.py --tosses 300
+"""
+
+import argparse
+
+import numpy as np
+
+from sb3_toss.envs import playbook
+from sb3_toss.envs import toss as toss_module
+from sb3_toss.envs.scene import SHELF_HEIGHT
+from sb3_toss.envs.toss import PATH_BLOCKED, execute_toss
+from sb3_toss.envs.toss_env import ACTION_NVEC, ACTION_RANGES_DEG, TossEnv, action_to_angles
+from sb3_toss.errors import UsageError
+
+WIDE = tuple((lo - 30.0, hi + 30.0) for lo, hi in ACTION_RANGES_DEG)
+#: A box whose lowest point ends this far inside the shelf was pressed into it
+SUNK = 0.005
+
+
+def run(grid: tuple, crowd: bool, arm: str, tosses: int, seed: int) -> dict[str, int]:
+    """Counts over ``tosses`` random tosses (the same scenes and actions for every call)."""
+    kwargs = {"object_name": "O1", "arm": arm}
+    env = TossEnv(**(playbook.scene_kwargs(kwargs, 2) if crowd else kwargs))
+    world, sim = env.world, env.world.sim
+    rng = np.random.default_rng(seed)
+    counts = dict.fromkeys(("refused", "touched", "sunk", "success"), 0)
+    try:
+        for i in range(tosses):
+            env.reset(seed=seed * 100_000 + i)
+            slot, occupancy, grasp = env.task
+            neighbours = world.reset(occupancy)
+            keep_out = {world.shelf, *world.wall_ids, *neighbours.values()}
+            touched = [False]
+
+            def watch(keep_out=keep_out, touched=touched) -> None:
+                touched[0] = touched[0] or any(
+                    b in keep_out for part in world.arm.bodies for b, _ in sim.contact_bodies(part)
+                )
+
+            action = rng.integers(0, ACTION_NVEC)
+            sim.on_step = watch
+            try:
+                out = execute_toss(world, slot, grasp, *action_to_angles(action, grid), neighbours)
+            finally:
+                sim.on_step = None
+            counts["refused"] += out.failure == PATH_BLOCKED
+            counts["touched"] += touched[0]
+            counts["success"] += out.success
+            for body in neighbours.values():
+                pos, orn = sim.pose(body)
+                low = pos[2] - np.abs(sim.rotation(orn)[2]) @ np.asarray(world.obj.half_extents)
+                counts["sunk"] += bool(low < SHELF_HEIGHT - SUNK)
+    finally:
+        env.close()
+    return counts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("--tosses", type=int, default=300, help="tosses per set")
+    parser.add_argument("--arms", nargs="+", default=["hand", "full"], choices=["hand", "full"])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    try:
+        if args.tosses < 1:
+            raise UsageError(f"--tosses {args.tosses}: must be >= 1")
+    except UsageError as err:
+        parser.exit(2, f"keep_out.py: {err}\n")
+    checked = toss_module.path_is_clear
+    print(f"O1, {args.tosses} random tosses per set: refused / robot touched the container /")
+    print("boxes pressed into the shelf / successes, with the keep-out check and without it")
+    for name, grid in (("env grid", tuple(ACTION_RANGES_DEG)), ("wide grid", WIDE)):
+        for crowd in (False, True):
+            for arm in args.arms:
+                line = []
+                for check in (True, False):
+                    toss_module.path_is_clear = checked if check else (lambda *a, **k: True)
+                    try:
+                        c = run(grid, crowd, arm, args.tosses, args.seed)
+                    finally:
+                        toss_module.path_is_clear = checked
+                    line.append(f"{c['refused']} / {c['touched']} / {c['sunk']} / {c['success']}")
+                scene = "among boxes" if crowd else "open container"
+                print(f"{name:9}  {scene:14}  {arm:4}  with: {line[0]:17}  without: {line[1]}")
+
+
+if __name__ == "__main__":
+    main()
