@@ -1,7 +1,8 @@
 """
 What the keep-out check refuses, and what a swing it refuses would have done.
 
-Random tosses of O1, on the env's action grid and on one 30 degrees wider at each end, in
+Random tosses of O1, on the env's action grid and on the first one (30 degrees narrower at
+each end), in
 the open container and among boxes (the crowd playbook's scenes), with the fast toss's hand
 and with the full arm. Each set is run twice in the same process: as the simulator tosses
 (swings that would meet the container refused before they start,
@@ -23,10 +24,15 @@ from sb3_toss.envs import playbook
 from sb3_toss.envs import toss as toss_module
 from sb3_toss.envs.scene import SHELF_HEIGHT
 from sb3_toss.envs.toss import PATH_BLOCKED, execute_toss
-from sb3_toss.envs.toss_env import ACTION_NVEC, ACTION_RANGES_DEG, TossEnv, action_to_angles
+from sb3_toss.envs.toss_env import (
+    ACTION_NVEC,
+    ACTION_RANGES_DEG,
+    FIRST_RANGES_DEG,
+    TossEnv,
+    action_to_angles,
+)
 from sb3_toss.errors import UsageError
 
-WIDE = tuple((lo - 30.0, hi + 30.0) for lo, hi in ACTION_RANGES_DEG)
 #: A box whose lowest point ends this far inside the shelf was pressed into it
 SUNK = 0.005
 
@@ -83,7 +89,7 @@ def main() -> None:
     checked = toss_module.path_is_clear
     print(f"O1, {args.tosses} random tosses per set: refused / robot touched the container /")
     print("boxes pressed into the shelf / successes, with the keep-out check and without it")
-    for name, grid in (("env grid", tuple(ACTION_RANGES_DEG)), ("wide grid", WIDE)):
+    for name, grid in (("first grid", FIRST_RANGES_DEG), ("env grid", tuple(ACTION_RANGES_DEG))):
         for crowd in (False, True):
             for arm in args.arms:
                 line = []
@@ -95,7 +101,7 @@ def main() -> None:
                         toss_module.path_is_clear = checked
                     line.append(f"{c['refused']} / {c['touched']} / {c['sunk']} / {c['success']}")
                 scene = "among boxes" if crowd else "open container"
-                print(f"{name:9}  {scene:14}  {arm:4}  with: {line[0]:17}  without: {line[1]}")
+                print(f"{name:10}  {scene:14}  {arm:4}  with: {line[0]:17}  without: {line[1]}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch as th
@@ -48,8 +49,10 @@ FEATURES = (
     "land_tilt",  # that angle at the landing, turned on at the release spin (rad)
     "impact_speed_z",  # vertical speed at the landing height (m/s, negative downwards)
 )
-# Centre and half-range of every feature over the action grid (rounded), so that the
-# network sees values of about [-1, 1]: fixed numbers, not fitted to data.
+# Centre and half-range of every feature over the first, narrower action grid (rounded), so
+# that the network sees values of about [-1, 1] for tosses towards the container: fixed
+# numbers, not fitted to data. Today's wider grid keeps them (its tosses backwards and its
+# lobs reach a few units), so that the tosses that matter are coded as finely as before.
 _CENTRE = np.array([0.6, 0.35, 0.35, 0.25, 1.0, 0.5, 0.0, 0.0, 0.0, -3.0])
 _SCALE = np.array([0.6, 0.25, 0.25, 0.25, 1.5, 1.5, 6.0, 1.0, 1.5, 1.0])
 
@@ -273,15 +276,31 @@ def aimed_pool(
     return bins[aimed], descent
 
 
-def steep_lobs(distance: float, n: int, seed: int, **kwargs) -> np.ndarray:
+def steep_lobs(
+    distance: float,
+    n: int,
+    seed: int,
+    clear: Callable[[np.ndarray], bool] | None = None,
+    **kwargs,
+) -> np.ndarray:
     """The ``n`` actions of :func:`aimed_pool` (``kwargs``: its settings) that drop most
-    steeply onto ``distance``, steepest first. Between boxes a steep drop lands where a flat
-    toss meets a neighbour (``benchmarks/steep_lobs.py``).
+    steeply onto ``distance``, steepest first; with ``clear``, only actions it accepts (the
+    keep-out check of a slot's swings, which refuses many of the steepest). Between boxes a
+    steep drop lands where a flat toss meets a neighbour (``benchmarks/steep_lobs.py``).
 
     :return: 0-based bins, shape (at most ``n``, 6)
     """
     bins, descent = aimed_pool(distance, seed, **kwargs)
-    return bins[np.argsort(-descent, kind="stable")[:n]]
+    order = bins[np.argsort(-descent, kind="stable")]
+    if clear is None:
+        return order[:n]
+    kept = []
+    for action in order:
+        if len(kept) == n:
+            break
+        if clear(action):
+            kept.append(action)
+    return np.array(kept, dtype=order.dtype).reshape(-1, bins.shape[1])
 
 
 def aimed_starts_spec(obj, paper_state: bool = False, **kwargs) -> dict:

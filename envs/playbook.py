@@ -145,18 +145,34 @@ def playbook_candidates(
     up to ``n_lobs`` steep lobs onto the slot (:func:`~sb3_toss.envs.ballistic.steep_lobs`,
     the same for every pattern of the slot) that the model did not choose itself. The model
     learns its tosses in the open container, where a flat toss lands as well as a steep one;
-    between boxes a box that arrives steeply slides less into them."""
+    between boxes a box that arrives steeply slides less into them. Only lobs whose swing
+    the keep-out check lets run with boxes in every other slot, for the middle grasp, are
+    taken: many of the steepest bring the arm down into the container."""
     own = model_candidates(slot, name, seed, n_candidates)
     if n_lobs < 1:
         return own
     from .ballistic import steep_lobs
     from .robot import plane_distance
     from .scene import ARM_BASE_XY
+    from .toss import swing_is_clear
+    from .toss_env import action_to_angles, middle_grasp
 
-    distance = plane_distance(worker_env().world.grid.slot_center(*slot), ARM_BASE_XY)
-    lob_seed = int(np.random.SeedSequence([seed, *slot]).generate_state(1)[0])
-    lobs = (tuple(int(v) for v in a) for a in steep_lobs(distance, n_lobs, lob_seed))
-    return list(dict.fromkeys([*own, *lobs]))
+    key = (tuple(slot), seed, n_lobs)
+    cache = _WORKER.setdefault("lobs", {})
+    if key not in cache:  # the same for every pattern of the slot
+        world = worker_env().world
+        grid = world.grid
+        distance = plane_distance(grid.slot_center(*slot), ARM_BASE_XY)
+        lob_seed = int(np.random.SeedSequence([seed, *slot]).generate_state(1)[0])
+        others = {(r, c) for r in range(grid.rows) for c in range(grid.cols)} - {tuple(slot)}
+        grasp = middle_grasp(world.obj)
+
+        def clear(action: np.ndarray) -> bool:
+            return swing_is_clear(world, slot, grasp, *action_to_angles(action), others)
+
+        lobs = steep_lobs(distance, n_lobs, lob_seed, clear=clear)
+        cache[key] = [tuple(int(v) for v in a) for a in lobs]
+    return list(dict.fromkeys([*own, *cache[key]]))
 
 
 def worker_env():

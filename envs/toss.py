@@ -12,7 +12,7 @@ from sb3_toss.objects import BoxObject
 from sb3_toss.outcome import TossOutcome
 
 from .keepout import path_is_clear
-from .kinematics import GRASP_DEPTH, swing_frames
+from .kinematics import GRASP_DEPTH, SwingProfile, swing_frames
 from .robot import (
     HAND_EXTENT,
     PAD_FRICTION,
@@ -181,6 +181,41 @@ def measure_landing(
     )
 
 
+def _clear(world: World, profile: SwingProfile, rel: tuple, occupied: set[tuple[int, int]]) -> bool:
+    arm, sim = world.arm, world.sim
+    rel_rot = sim.rotation(rel[1])
+    return path_is_clear(
+        profile,
+        sim.timestep,
+        tuple(arm.base),
+        arm.yaw,
+        HAND_EXTENT,
+        (rel[0], rel_rot),
+        world.obj,
+        world.grid,
+        occupied,
+    )
+
+
+def swing_is_clear(
+    world: World,
+    slot: tuple[int, int],
+    grasp: GraspState,
+    start_angles: np.ndarray,
+    release_angles: np.ndarray,
+    occupied: set[tuple[int, int]],
+) -> bool:
+    """Whether :func:`execute_toss` would run this swing into ``slot`` with boxes standing
+    in ``occupied`` (no physics: the keep-out check alone)."""
+    arm = world.arm
+    q1 = arm.aim(world.grid.slot_center(*slot))
+    profile = swing(
+        arm.configuration(q1, np.asarray(start_angles, dtype=float)),
+        arm.configuration(q1, np.asarray(release_angles, dtype=float)),
+    )
+    return _clear(world, profile, box_in_grasp(world.obj, grasp, world.sim), occupied)
+
+
 def refused(
     world: World,
     slot: tuple[int, int],
@@ -263,19 +298,8 @@ def execute_toss(
         + profile.stop_time
         + transfer_time(q_stop, Q_PICK)
     )
-    rel_rot = sim.rotation(rel[1])
     direction = arm.toss_direction(q1)
-    if not path_is_clear(
-        profile,
-        dt,
-        tuple(arm.base),
-        arm.yaw,
-        HAND_EXTENT,
-        (rel[0], rel_rot),
-        obj,
-        grid,
-        set(neighbours),
-    ):
+    if not _clear(world, profile, rel, set(neighbours)):
         return refused(world, slot, direction, q_start, rel, motion_time, profile.release_time)
 
     arm.reset(q_start, finger_half=obj.depth / 2 + 0.001)

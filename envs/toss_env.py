@@ -22,22 +22,35 @@ from .scene import ARM_BASE_XY, Grid, World
 from .toss import execute_toss
 
 # Joint-angle grid of the toss (degrees), one row per action factor: start angles of joints
-# 2, 3, 4, then their release angles. Chosen with a ballistic sweep so that about half of
-# uniformly random actions land on the container area from a tool-down release.
-# A grid 30 degrees wider at each end holds steep lobs to the far rows. Among boxes they land
-# 13-15 points more often there with the gripper clear of the boxes, but many others bring
-# the driven gripper down onto the boxes beside the slot and press them into the shelf
-# (``benchmarks/steep_lobs.py``, README "Steep lobs on a wider grid"). A model records the
-# grid it was trained on (``sb3_toss.models.TOSS_GRID``) and is refused on another.
+# 2, 3, 4, then their release angles. A ballistic sweep first chose ranges 30 degrees
+# narrower at each end (about half of uniformly random actions landing on the container
+# area). They held no steep lob to the far rows: a toss there arrived at most 78 degrees
+# below the horizontal, too flat to drop between boxes. These ranges hold lobs up to 90
+# degrees (a shoulder released past upright), and among boxes the steepest of them land
+# 6-17 points more often than the narrower grid's in every row (``benchmarks/steep_lobs.py``).
+# Swings that would bring the arm into the container are refused before they start
+# (``keepout``). A model records the grid it was trained on (``sb3_toss.models.TOSS_GRID``)
+# and is refused on another.
 ACTION_NVEC = (28, 22, 16, 21, 15, 18)
 ACTION_RANGES_DEG = (
-    (-160.0, -120.0),  # start, joint 2 (shoulder)
-    (40.0, 110.0),  # start, joint 3 (elbow)
-    (-60.0, 0.0),  # start, joint 4 (wrist 1)
-    (-120.0, -90.0),  # release, joint 2
-    (40.0, 90.0),  # release, joint 3
-    (-70.0, -20.0),  # release, joint 4
+    (-190.0, -90.0),  # start, joint 2 (shoulder)
+    (10.0, 140.0),  # start, joint 3 (elbow)
+    (-90.0, 30.0),  # start, joint 4 (wrist 1)
+    (-150.0, -60.0),  # release, joint 2
+    (10.0, 120.0),  # release, joint 3
+    (-100.0, 10.0),  # release, joint 4
 )
+#: The grid the first versions trained on, before models recorded theirs: 30 degrees
+#: narrower at each end
+FIRST_RANGES_DEG = tuple((lo + 30.0, hi - 30.0) for lo, hi in ACTION_RANGES_DEG)
+
+
+def action_grid() -> dict[str, list]:
+    """This version's action grid as a model records it (``TossEnv.action_grid``): the bins
+    and the ranges in degrees, plain JSON."""
+    return {"nvec": list(ACTION_NVEC), "ranges_deg": [list(r) for r in ACTION_RANGES_DEG]}
+
+
 PAPER_SLOT = (1, 2)  # the fixed target of ``paper_state=True``: an interior slot
 #: The eight cells around the target (rows, columns from it) that ``observe_neighbours``
 #: codes, in this order: 1 a box, 0 empty, -1 beyond the container's walls; ``cell_hits``
@@ -149,6 +162,11 @@ def draw_grasp(obj: BoxObject, rng: np.random.Generator) -> GraspState:
     return GraspState(*map(float, rng.uniform(b[:, 0], b[:, 1])))
 
 
+def middle_grasp(obj: BoxObject) -> GraspState:
+    """The grasp state at the middle of every range of :class:`GraspRanges`."""
+    return GraspState(*map(float, GraspRanges().bounds(obj).mean(axis=1)))
+
+
 class TossEnv(gym.Env):
     """Learn the toss: observe the grasp (and target), choose the joint angles, toss once.
 
@@ -245,6 +263,8 @@ class TossEnv(gym.Env):
         shape = OBS_SHAPES["neighbours" if self.observe_neighbours else state]
         self.observation_space = spaces.Box(-1.0, 1.0, shape=shape, dtype=np.float32)
         self.action_space = spaces.MultiDiscrete(ACTION_NVEC)
+        #: what a model trained here records (``BranchingDQN`` reads it through its VecEnv)
+        self.action_grid = action_grid()
         self._slot: tuple[int, int] = PAPER_SLOT
         self._occupancy = np.zeros((grid.rows, grid.cols), dtype=bool)
         self._pattern: CPattern = ALL_CPATTERNS[0]

@@ -118,12 +118,17 @@ def load_toss_model(path: str | Path, trusted: bool = False, device: str = "cpu"
             model = BranchingDQN.load(path, device=device)
         except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's bad input
             raise UsageError(f"{path}: not a BranchingDQN model ({first_line(exc)})") from None
+        from sb3_toss.envs.toss_env import ACTION_NVEC
+
+        nvec = tuple(int(v) for v in getattr(model.action_space, "nvec", ()))
+        if nvec != ACTION_NVEC:
+            raise UsageError(f"{path}: action space {nvec} is not MultiDiscrete{list(ACTION_NVEC)}")
         check_toss_grid(getattr(model, TOSS_GRID, None), str(path))
         return model
     raw = _read_raw(path)
     data = _plain(raw)
-    check_toss_grid(data.get(TOSS_GRID), str(path))
     observation_space, action_space = _toss_spaces(raw, path)
+    check_toss_grid(data.get(TOSS_GRID), str(path))
     kwargs = data.get("policy_kwargs") or {}
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(_POLICY_KWARGS):
         raise UsageError(
@@ -173,16 +178,23 @@ def restore(model: Any, path: str | Path, data: dict[str, Any] | None = None) ->
 
 def toss_grid() -> dict[str, list]:
     """This version's action grid, as :data:`TOSS_GRID` records it."""
-    from sb3_toss.envs.toss_env import ACTION_NVEC, ACTION_RANGES_DEG
+    from sb3_toss.envs.toss_env import action_grid
 
-    return {"nvec": list(ACTION_NVEC), "ranges_deg": [list(r) for r in ACTION_RANGES_DEG]}
+    return action_grid()
 
 
 def check_toss_grid(record: Any, source: str) -> None:
-    """Refuse a model whose recorded action grid is not this version's (a model with no
-    record was trained before grids were recorded, on this one)."""
+    """Refuse a model whose recorded action grid is not this version's. A model with no
+    record was trained before grids were recorded, on the first, narrower grid: every
+    ``BranchingDQN`` made on ``Toss-v0`` since records its env's."""
+    from sb3_toss.envs.toss_env import FIRST_RANGES_DEG
+
     if record is None:
-        return
+        raise UsageError(
+            f"{source} records no action grid: it was trained before models recorded theirs, "
+            f"on the grid {[list(r) for r in FIRST_RANGES_DEG]} (degrees), not this "
+            f"version's {toss_grid()['ranges_deg']}; train it again"
+        )
     if record != toss_grid():
         ranges = record.get("ranges_deg") if isinstance(record, dict) else record
         raise UsageError(

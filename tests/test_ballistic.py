@@ -84,12 +84,15 @@ def test_features_module_is_batched_and_scaled():
     np.testing.assert_allclose(
         out.numpy(), ((raw - module.centre) / module.scale).numpy(), rtol=1e-6
     )
-    # Over the action grid the scaled features stay within a few units (most within 1).
+    # The scale is the container's: over the tosses whose flight ends above it most
+    # features lie within 1; over the whole grid (tosses backwards, lobs) within a few units.
     rng = np.random.default_rng(0)
     many = th.as_tensor(np.stack([rng.integers(n, size=5000) for n in ACTION_NVEC], axis=1))
     scaled = module(many)
-    assert scaled.abs().max() < 4.0
-    assert (scaled.abs() < 1.0).float().mean() > 0.8
+    land = TossFeatures(scaled=False)(many)[:, FEATURES.index("land_s")]
+    towards = (land > 0.25) & (land < 0.85)
+    assert scaled.abs().max() < 7.0
+    assert (scaled[towards].abs() < 1.0).float().mean() > 0.8
 
 
 def physics_model(**kwargs):
@@ -258,19 +261,21 @@ def test_critic_with_aimed_starts_acts_from_them_and_loads_safely(tmp_path):
 
 def test_steep_lobs_are_aimed_upright_and_steepest_first():
     distance = 0.72  # the far row
-    wide = tuple((lo - 30.0, hi + 30.0) for lo, hi in toss_env.ACTION_RANGES_DEG)
-    lobs = steep_lobs(distance, 16, seed=5, ranges_deg=wide)
+    lobs = steep_lobs(distance, 16, seed=5)
     assert lobs.shape == (16, 6)
-    np.testing.assert_array_equal(lobs, steep_lobs(distance, 16, seed=5, ranges_deg=wide))
-    f = {name: col for name, col in zip(FEATURES, toss_features(lobs, wide).T, strict=True)}
+    np.testing.assert_array_equal(lobs, steep_lobs(distance, 16, seed=5))
+    f = {name: col for name, col in zip(FEATURES, toss_features(lobs).T, strict=True)}
     assert (np.abs(f["land_s"] - distance) < 0.02).all()
     assert (np.abs(f["land_tilt"]) < math.radians(30.0)).all()
     assert (f["release_z"] > 0).all() and (f["speed_s"] > 0).all()
     descent = np.degrees(np.arctan2(-f["impact_speed_z"], f["speed_s"]))
     assert (np.diff(descent) <= 1e-9).all()
     # Fewer are the first of the same.
-    np.testing.assert_array_equal(steep_lobs(distance, 4, seed=5, ranges_deg=wide), lobs[:4])
-    # The wider grid holds lobs steeper than 80 degrees there; the env's grid none above 80.
+    np.testing.assert_array_equal(steep_lobs(distance, 4, seed=5), lobs[:4])
+    # The env's grid holds lobs steeper than 80 degrees there; the grid 30 degrees narrower
+    # at each end, the one before it, none above 80.
     assert descent[-1] > 80.0
-    own = dict(zip(FEATURES, toss_features(steep_lobs(distance, 1, seed=5))[0], strict=True))
-    assert np.degrees(np.arctan2(-own["impact_speed_z"], own["speed_s"])) < 80.0
+    narrow = tuple((lo + 30.0, hi - 30.0) for lo, hi in toss_env.ACTION_RANGES_DEG)
+    steepest = steep_lobs(distance, 1, seed=5, ranges_deg=narrow)
+    old = dict(zip(FEATURES, toss_features(steepest, narrow)[0], strict=True))
+    assert np.degrees(np.arctan2(-old["impact_speed_z"], old["speed_s"])) < 80.0

@@ -55,6 +55,9 @@ def workdir(tmp_path_factory) -> Path:
     wide["ranges_deg"] = [[lo - 30.0, hi + 30.0] for lo, hi in wide["ranges_deg"]]
     setattr(model, TOSS_GRID, wide)
     model.save(root / "wide.zip")
+    # And as made before models recorded their grid (on the first, narrower one).
+    delattr(model, TOSS_GRID)
+    model.save(root / "old.zip")
     env.close()
     return root
 
@@ -132,7 +135,8 @@ CASES = [
     ("render --model missing.zip", "missing.zip"),
     ("render --model bad.zip", "bad.zip"),
     ("render --model o2.zip", "trained for O2"),
-    ("render --object O2 --model wide.zip", "action grid [[-190.0, -90.0]"),
+    ("render --object O2 --model wide.zip", "action grid [[-220.0, -60.0]"),
+    ("render --object O2 --model old.zip", "records no action grid"),
     ("pt-table --models O2=wide.zip --object O2", "not this version's"),
     # pt-table
     ("pt-table --model o2.zip --trials 0", "--trials 0"),
@@ -299,14 +303,17 @@ def test_a_model_records_its_action_grid_and_is_refused_on_another(workdir, tmp_
     from sb3_toss.models import load_toss_model, toss_grid
     from sb3_toss.training import TrainConfig, build_model
 
-    assert toss_grid()["ranges_deg"][0] == list(ACTION_RANGES_DEG[0]) == [-160.0, -120.0]
+    assert toss_grid()["ranges_deg"][0] == list(ACTION_RANGES_DEG[0]) == [-190.0, -90.0]
     env = TossEnv(observe_neighbours=True)  # the default run's crowd ranker reads them
     model = build_model(TrainConfig(), env)
     env.close()
     model.save(tmp_path / "m.zip")
     for trusted in (False, True):
         assert load_toss_model(tmp_path / "m.zip", trusted=trusted).toss_grid == toss_grid()
-        # A model from before grids were recorded was made on this one.
-        assert load_toss_model(workdir / "o2.zip", trusted=trusted) is not None
+        # A model made on Toss-v0 through SB3 alone records the env's grid too.
+        assert load_toss_model(workdir / "o2.zip", trusted=trusted).toss_grid == toss_grid()
+        # One from before grids were recorded was made on the first, narrower grid.
+        with pytest.raises(UsageError, match=r"old.zip records no action grid"):
+            load_toss_model(workdir / "old.zip", trusted=trusted)
         with pytest.raises(UsageError, match=r"wide.zip was trained on the action grid"):
             load_toss_model(workdir / "wide.zip", trusted=trusted)

@@ -167,7 +167,9 @@ def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_
 def test_the_candidates_add_steep_lobs_onto_the_slot(playbook_model, tmp_path):
     from sb3_toss.envs.ballistic import steep_lobs
     from sb3_toss.envs.robot import plane_distance
-    from sb3_toss.envs.scene import ARM_BASE_XY, Grid
+    from sb3_toss.envs.scene import ARM_BASE_XY, World
+    from sb3_toss.envs.toss import swing_is_clear
+    from sb3_toss.envs.toss_env import action_to_angles, middle_grasp
 
     model, _ = playbook_model
     path = str(tmp_path / "model.zip")
@@ -178,13 +180,28 @@ def test_the_candidates_add_steep_lobs_onto_the_slot(playbook_model, tmp_path):
     by_combination = pd.DataFrame(with_lobs).groupby([0, 1, 2])[3].apply(list)
     own = pd.DataFrame(plain).groupby([0, 1, 2])[3].apply(list)
     assert (own.map(len) == 1).all()
+    world = World(O1, arm="hand")
+    grid, grasp = world.grid, middle_grasp(O1)
+    filtered = 0
     for (row, col, name), actions in by_combination.items():
-        # The model's own toss first, then the slot's two steepest aimed lobs, once each.
-        distance = plane_distance(Grid(O1).slot_center(row, col), ARM_BASE_XY)
+        # The model's own toss first, then the slot's two steepest aimed lobs that the
+        # keep-out check lets run with boxes in every other slot, once each.
+        distance = plane_distance(grid.slot_center(row, col), ARM_BASE_XY)
         seed = int(np.random.SeedSequence([5, row, col]).generate_state(1)[0])
-        lobs = [" ".join(map(str, a)) for a in steep_lobs(distance, 2, seed)]
+        others = {(r, c) for r in range(grid.rows) for c in range(grid.cols)} - {(row, col)}
+
+        def clear(a, slot=(row, col), others=others):
+            return swing_is_clear(world, slot, grasp, *action_to_angles(a), others)
+
+        steepest = steep_lobs(distance, 2, seed)
+        chosen = steep_lobs(distance, 2, seed, clear=clear)
+        assert len(chosen) == 2 and all(clear(a) for a in chosen)
+        filtered += not all(clear(a) for a in steepest)
+        lobs = [" ".join(map(str, a)) for a in chosen]
         assert actions == list(dict.fromkeys([*own[(row, col, name)], *lobs]))
-        assert len(lobs) == 2
+    world.close()
+    # Some slots' two steepest lobs would bring the arm into the container.
+    assert filtered > 0
     with pytest.raises(UsageError, match="lobs=-1"):
         build_playbook(path, kwargs, 5, lobs=-1)
     config = TrainConfig(playbook_lobs=False)

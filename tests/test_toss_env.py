@@ -478,16 +478,32 @@ def test_episode_length_is_the_one_limit_through_gym_make():
 
 
 def test_is_success_is_in_slot_with_the_other_boxes_in_place():
+    from sb3_toss.envs.ballistic import steep_lobs
+    from sb3_toss.envs.robot import plane_distance
+    from sb3_toss.envs.toss import swing_is_clear
+
+    # Steep lobs among boxes (random tosses on this grid rarely land at all): one of each
+    # slot's eight steepest that the keep-out check lets run, at random.
     e = TossEnv()
-    e.reset(seed=0)
-    e.action_space.seed(0)
-    infos = [e.step(e.action_space.sample())[4] for _ in range(200)]
+    rng = np.random.default_rng(0)
+    infos = []
+    for i in range(60):
+        e.reset(seed=i)
+        slot, occupancy, grasp = e.task
+        occupied = {tuple(int(v) for v in s) for s in np.argwhere(occupancy)}
+
+        def clear(a, slot=slot, grasp=grasp, occupied=occupied):
+            return swing_is_clear(e.world, slot, grasp, *action_to_angles(a), occupied)
+
+        distance = plane_distance(e.world.grid.slot_center(*slot), scene.ARM_BASE_XY)
+        lobs = steep_lobs(distance, 8, seed=i, clear=clear)
+        infos.append(e.step(lobs[rng.integers(len(lobs))])[4])
     e.close()
     for info in infos:
         in_place = info["neighbour_push"] <= IN_PLACE_TOLERANCE
         assert info["is_success"] is info["success"] is (info["in_slot"] and in_place)
     assert any(info["is_success"] for info in infos) and not all(i["is_success"] for i in infos)
-    # Some random tosses land in their slot by shoving a box out of its place: no success.
+    # Some land in their slot by shoving a box out of its place: no success.
     assert any(i["in_slot"] and not i["success"] for i in infos)
 
 

@@ -240,6 +240,10 @@ class BranchingDQN(DQN):
 
     def _setup_model(self) -> None:
         super()._setup_model()
+        # A model made on Toss-v0 keeps the env's action grid (saved with it, plain JSON),
+        # so that it is refused where the bins would mean other angles.
+        if self.env is not None and self.env.has_attr("action_grid"):
+            self.toss_grid = self.env.get_attr("action_grid", [0])[0]
         # Up front rather than at the first gradient step, hundreds of tosses in.
         if self.q_net.landing is not None and not hasattr(self.replay_buffer, "landings"):
             raise UsageError(_NEEDS_LANDINGS)

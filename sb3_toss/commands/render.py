@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
         slot, occupancy, grasp = env.task
         neighbours = world.reset(occupancy)
+        grab(0)  # the scene before the swing (all there is of one refused before it starts)
         outcome = execute_toss(
             world, slot, grasp, *action_to_angles(action), neighbours, on_step=grab
         )
@@ -89,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         f"{info['cpattern']} slot {info['slot']}: released={outcome.released} "
         f"in_slot={outcome.in_slot} success={outcome.success} "
         f"d_x={outcome.d_x:.3f} d_y={outcome.d_y:.3f}"
+        + (f" ({outcome.failure})" if outcome.failure else "")
     )
     print(f"{len(frames)} frames -> {out}")
     return 0
