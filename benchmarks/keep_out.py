@@ -2,8 +2,8 @@
 What the keep-out check refuses, and what a swing it refuses would have done.
 
 Random tosses of O1, on the env's action grid and on the first one (30 degrees narrower at
-each end), in
-the open container and among boxes (the crowd playbook's scenes), with the fast toss's hand
+each end), in ``Toss-v0``'s scenes (a C-pattern's boxes beside the slot) and in the crowd
+playbook's (those, and half the further slots filled), with the fast toss's hand
 and with the full arm. Each set is run twice in the same process: as the simulator tosses
 (swings that would meet the container refused before they start,
 :func:`sb3_toss.envs.keepout.path_is_clear`) and with the check switched off, the baseline.
@@ -100,8 +100,8 @@ def main() -> None:
                     finally:
                         toss_module.path_is_clear = checked
                     line.append(f"{c['refused']} / {c['touched']} / {c['sunk']} / {c['success']}")
-                scene = "among boxes" if crowd else "open container"
-                print(f"{name:10}  {scene:14}  {arm:4}  with: {line[0]:17}  without: {line[1]}")
+                scene = "half filled" if crowd else "Toss-v0's"
+                print(f"{name:10}  {scene:11}  {arm:4}  with: {line[0]:17}  without: {line[1]}")
 
 
 if __name__ == "__main__":
