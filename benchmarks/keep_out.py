@@ -23,7 +23,7 @@ import numpy as np
 from sb3_toss.envs import playbook
 from sb3_toss.envs import toss as toss_module
 from sb3_toss.envs.scene import SHELF_HEIGHT
-from sb3_toss.envs.toss import PATH_BLOCKED, execute_toss
+from sb3_toss.envs.toss import PATH_BLOCKED, lowest_point, watched_toss
 from sb3_toss.envs.toss_env import (
     ACTION_NVEC,
     ACTION_RANGES_DEG,
@@ -49,26 +49,14 @@ def run(grid: tuple, crowd: bool, arm: str, tosses: int, seed: int) -> dict[str,
             env.reset(seed=seed * 100_000 + i)
             slot, occupancy, grasp = env.task
             neighbours = world.reset(occupancy)
-            keep_out = {world.shelf, *world.wall_ids, *neighbours.values()}
-            touched = [False]
-
-            def watch(keep_out=keep_out, touched=touched) -> None:
-                touched[0] = touched[0] or any(
-                    b in keep_out for part in world.arm.bodies for b, _ in sim.contact_bodies(part)
-                )
-
             action = rng.integers(0, ACTION_NVEC)
-            sim.on_step = watch
-            try:
-                out = execute_toss(world, slot, grasp, *action_to_angles(action, grid), neighbours)
-            finally:
-                sim.on_step = None
+            angles = action_to_angles(action, grid)
+            out, touched = watched_toss(world, slot, grasp, *angles, neighbours)
             counts["refused"] += out.failure == PATH_BLOCKED
-            counts["touched"] += touched[0]
+            counts["touched"] += touched
             counts["success"] += out.success
             for body in neighbours.values():
-                pos, orn = sim.pose(body)
-                low = pos[2] - np.abs(sim.rotation(orn)[2]) @ np.asarray(world.obj.half_extents)
+                low = lowest_point(sim, world.obj, *sim.pose(body))
                 counts["sunk"] += bool(low < SHELF_HEIGHT - SUNK)
     finally:
         env.close()

@@ -397,3 +397,31 @@ def execute_toss(
             "swing_time": profile.release_time,
         },
     )
+
+
+def watched_toss(
+    world: World,
+    slot: tuple[int, int],
+    grasp: GraspState,
+    start_angles: np.ndarray,
+    release_angles: np.ndarray,
+    neighbours: dict[tuple[int, int], int],
+) -> tuple[TossOutcome, bool]:
+    """:func:`execute_toss`, and whether the robot touched the shelf, a wall or a box in the
+    container after any physics step: what the keep-out check must prevent (tests and
+    benchmarks watch it so; it costs a contact query per part and step)."""
+    sim, arm = world.sim, world.arm
+    keep_out = {world.shelf, *world.wall_ids, *neighbours.values()}
+    touched = [False]
+
+    def watch() -> None:
+        touched[0] = touched[0] or any(
+            b in keep_out for part in arm.bodies for b, _ in sim.contact_bodies(part)
+        )
+
+    sim.on_step = watch
+    try:
+        out = execute_toss(world, slot, grasp, start_angles, release_angles, neighbours)
+    finally:
+        sim.on_step = None
+    return out, touched[0]

@@ -8,7 +8,13 @@ from sb3_toss.envs import keepout, playbook
 from sb3_toss.envs import kinematics as K
 from sb3_toss.envs.robot import HAND_EXTENT, swing
 from sb3_toss.envs.scene import SHELF_HEIGHT, WALL_HEIGHT, WALL_THICKNESS, Grid
-from sb3_toss.envs.toss import PATH_BLOCKED, box_in_grasp, execute_toss
+from sb3_toss.envs.toss import (
+    PATH_BLOCKED,
+    box_in_grasp,
+    execute_toss,
+    lowest_point,
+    watched_toss,
+)
 from sb3_toss.envs.toss_env import ACTION_NVEC, ACTION_RANGES_DEG, TossEnv, action_to_angles
 from sb3_toss.objects import get_object
 
@@ -87,29 +93,15 @@ def _random_tosses(arm: str, n: int, seed: int):
             env.reset(seed=seed * 1000 + i)
             slot, occupancy, grasp = env.task
             neighbours = world.reset(occupancy)
-            keep_out = {world.shelf, *world.wall_ids, *neighbours.values()}
-            touched = [False]
-
-            def watch(keep_out=keep_out, touched=touched) -> None:
-                touched[0] = touched[0] or any(
-                    b in keep_out for part in world.arm.bodies for b, _ in sim.contact_bodies(part)
-                )
-
             action = rng.integers(0, ACTION_NVEC)
-            sim.on_step = watch
-            try:
-                out = execute_toss(world, slot, grasp, *action_to_angles(action, GRID), neighbours)
-            finally:
-                sim.on_step = None
+            out, touched = watched_toss(
+                world, slot, grasp, *action_to_angles(action, GRID), neighbours
+            )
             lowest = min(
-                (
-                    sim.pose(b)[0][2]
-                    - np.abs(sim.rotation(sim.pose(b)[1])[2]) @ np.asarray(O1.half_extents)
-                    for b in neighbours.values()
-                ),
+                (lowest_point(sim, O1, *sim.pose(b)) for b in neighbours.values()),
                 default=SHELF_HEIGHT,
             )
-            results.append((out, touched[0], lowest))
+            results.append((out, touched, lowest))
     finally:
         env.close()
     return results
