@@ -38,8 +38,8 @@ LATTICE = 3
 LINK_RADIUS = 0.07
 #: Points sampled along each link, ends included
 LINK_POINTS = 6
-#: The swing is sampled every this many physics steps: the gripper moves at most 3 m/s,
-#: 25 mm in two steps, less than the lattices' spacing
+#: The swing is sampled every this many physics steps (the gripper moves at most about
+#: 3 m/s: 25 mm between samples)
 EVERY = 2
 _ALONG = np.linspace(0.0, 1.0, LINK_POINTS)[None, None, :, None]
 
@@ -93,7 +93,8 @@ def path_is_clear(
     grid: Grid,
     occupied: set[tuple[int, int]],
 ) -> bool:
-    """Whether the swing, sampled every ``dt`` from its start to its stop, keeps the arm's
+    """Whether the swing, sampled every :data:`EVERY` physics steps of ``dt`` from its start
+    to its stop, keeps the arm's
     links, the gripper (``hand_extent``: half widths across the flange's x and y, length
     along its z) and, up to the release, the held box (its pose in the grasp frame, rotation
     matrix) out of the keep-out space."""
