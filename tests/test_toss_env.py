@@ -15,7 +15,7 @@ import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss.envs import scene, toss_env
 from sb3_toss.envs.robot import GraspState
 from sb3_toss.envs.scene import World
-from sb3_toss.envs.toss import IN_PLACE_TOLERANCE, execute_toss
+from sb3_toss.envs.toss import IN_PLACE_TOLERANCE, PATH_BLOCKED, execute_toss
 from sb3_toss.envs.toss_env import ACTION_NVEC, TossEnv, action_to_angles
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
@@ -653,6 +653,11 @@ def tunnel_run(request):
         for k in range(200):
             frames.clear()
             *_, trunc, info = e.step(e.action_space.sample())
+            if not frames:  # a swing the keep-out check refused: nothing moved
+                assert info["failure"] == PATH_BLOCKED
+                if trunc:
+                    e.reset()
+                continue
             for i, body in enumerate(boxes):
                 pos = np.array([f[i][1] for f in frames])
                 if pos[:, 0].max() < -0.5:
