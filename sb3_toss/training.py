@@ -727,12 +727,11 @@ def build_model(config: TrainConfig, env, tensorboard_log: str | None = None, st
         device="cpu",
         **buffer,
     )
-    # Saved with the model (plain JSON), so a model given for the wrong box, or made on
-    # another action grid, is refused.
-    from sb3_toss.models import TOSS_GRID, TOSS_OBJECT, toss_grid
+    # Saved with the model (plain JSON), so a model given for the wrong box is refused; the
+    # action grid it records, BranchingDQN took from the env.
+    from sb3_toss.models import TOSS_OBJECT
 
     setattr(model, TOSS_OBJECT, {"name": obj.name, "size_mm": [round(v, 3) for v in obj.size_mm]})
-    setattr(model, TOSS_GRID, toss_grid())
     return model
 
 
