@@ -802,3 +802,53 @@ def test_training_search_screens_in_bfloat16_and_keeps_the_full_searchs_choice(m
             acting.numpy(), q_net.critic_greedy(obs, *q_net.act_search, acting=True).numpy()
         )
     env.close()
+
+
+def test_training_search_screens_with_the_first_critic_elsewhere(monkeypatch):
+    """Without fast bfloat16 an ensemble's training-time search values its starts with the
+    first critic alone, keeps its best 64 and takes the ensemble's values of them; a single
+    critic searches every start."""
+    from sb3_toss.bdqn import policies
+
+    monkeypatch.setattr(policies, "FAST_BFLOAT16", False)
+    env = gym.make("sb3_toss/Toss-v0")
+    model = small_landing_model(env, candidates=1024, n_critics=3)
+    q_net = model.q_net
+    obs = th.as_tensor(np.random.default_rng(5).uniform(-1, 1, (48, 6)), dtype=th.float32)
+    with th.no_grad():
+        # Critics that agree as trained ones do: the others are the first one, perturbed.
+        first = [*q_net.torso, q_net.heads]
+        linear = [m for m in first if isinstance(m, th.nn.Linear)]
+        for critic in q_net.more_critics:
+            others = [m for m in critic if isinstance(m, th.nn.Linear)]
+            for mine, theirs in zip(linear, others, strict=True):
+                theirs.weight.copy_(mine.weight * (1 + 0.05 * th.randn_like(mine.weight)))
+                theirs.bias.copy_(mine.bias)
+        for last in [q_net.heads, *(critic[-1] for critic in q_net.more_critics)]:
+            last.weight.mul_(20.0)
+        features = q_net.extract_features(obs, q_net.features_extractor)
+        start = q_net.starts_module(features, 1024)
+        full = q_net._critic(features, start)
+        kept, values = q_net._values(features, start, screen=True)
+        assert kept.shape == (48, policies.SCREEN_KEEP, 6)
+        np.testing.assert_array_equal(values.numpy(), q_net._critic(features, kept).numpy())
+        # The 64 kept are the first critic's best...
+        rough = q_net._critic(features, start, first=True)
+        best = rough.topk(policies.SCREEN_KEEP, dim=1).values
+        np.testing.assert_allclose(
+            q_net._critic(features, kept, first=True).sort(dim=1).values.numpy(),
+            best.sort(dim=1).values.numpy(),
+            rtol=1e-5,
+        )
+        # ...and, where the critics agree, the best of all is nearly always among them.
+        ratio = values.max(dim=1).values / full.max(dim=1).values
+        assert (ratio > 0.9).all() and (ratio == 1).float().mean() > 0.8
+        # Acting searches every start.
+        assert q_net._values(features, start)[0].shape == (48, 1024, 6)
+
+    single = small_landing_model(env, candidates=1024, n_critics=1).q_net
+    with th.no_grad():
+        features = single.extract_features(obs, single.features_extractor)
+        start = single.starts_module(features, 1024)
+        assert single._values(features, start, screen=True)[0].shape == (48, 1024, 6)
+    env.close()

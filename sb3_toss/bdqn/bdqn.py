@@ -433,9 +433,10 @@ class BranchingDQN(DQN):
             raise UsageError(_NEEDS_LANDINGS)
         q_net = self.q_net
         indices = data.actions.long() - q_net.action_start
-        # An ensemble's members each learn the same landings: the sum of their losses.
+        # An ensemble's members each learn the same landings: the sum of their losses, taken
+        # over the stacked outputs at once (fewer, larger ops: a cheaper backward pass).
         outs, prior = q_net.all_landing_outputs(data.observations, indices)
-        return sum(self._member_landing_loss(out, prior, landings) for out in outs)
+        return self._member_landing_loss(th.stack(outs), prior, landings)
 
     def _crowd_loss(self, data: Any, discounts: th.Tensor | float) -> th.Tensor:
         """Cross-entropy of the crowd ranker against whether each toss landed in its slot.
@@ -462,13 +463,24 @@ class BranchingDQN(DQN):
     def _member_landing_loss(
         self, out: th.Tensor, prior: th.Tensor, landings: th.Tensor
     ) -> th.Tensor:
-        """One landing critic's negative log-likelihood of the minibatch's landings."""
+        """The negative log-likelihood of the minibatch's landings under one landing critic's
+        outputs ``out`` (batch, n), or the sum of several critics' own under their stacked
+        outputs (members, batch, n)."""
         q_net = self.q_net
+        members = out.shape[0] if out.dim() == 3 else 1
+        shape = out.shape[:-1]
         released, on_shelf, landing_s, dx, dy, in_slot = landings.unbind(dim=1)
         wx, wy = q_net.landing_window
         near = on_shelf * (dx.abs() < wx) * (dy.abs() < wy)
-        bce = F.binary_cross_entropy_with_logits
-        loss = bce(out[:, 0], released) + bce(out[:, 1], on_shelf, weight=released)
+
+        def bce(logits: th.Tensor, target: th.Tensor, weight: th.Tensor | None = None):
+            # The mean over the minibatch, summed over the members.
+            weight = None if weight is None else weight.expand(shape)
+            return members * F.binary_cross_entropy_with_logits(
+                logits, target.expand(shape), weight=weight
+            )
+
+        loss = bce(out[..., 0], released) + bce(out[..., 1], on_shelf, released)
         shelf = on_shelf.sum().clamp(min=1.0)
         if q_net.landing_bin is not None:
             # Cross-entropy against each rest position smoothed over 0.75 bins (HL-Gauss).
@@ -483,12 +495,12 @@ class BranchingDQN(DQN):
                 loss = loss + (nll * on_shelf).sum() / shelf
         else:
             for k, error in ((2, landing_s - prior), (4, dy)):
-                log_var = out[:, k + 1].clamp(*LOG_VAR_RANGE)
-                nll = 0.5 * (log_var + (error - out[:, k]) ** 2 / log_var.exp())
+                log_var = out[..., k + 1].clamp(*LOG_VAR_RANGE)
+                nll = 0.5 * (log_var + (error - out[..., k]) ** 2 / log_var.exp())
                 loss = loss + (nll * on_shelf).sum() / shelf
         # Upright in the slot is learned from the boxes that came to rest near its centre
         # only, weighted as a full minibatch of them.
-        loss = loss + bce(out[:, -1], in_slot, weight=near) * len(near) / near.sum().clamp(min=1.0)
+        loss = loss + bce(out[..., -1], in_slot, near) * len(near) / near.sum().clamp(min=1.0)
         return loss
 
     def predict(
