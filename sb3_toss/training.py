@@ -121,7 +121,7 @@ def _check_types(config: TrainConfig) -> None:
     for name in _INTS:
         if not _is_int(getattr(config, name)):
             raise bad(name, "an integer")
-    for name in ("prior_episodes", "n_critics", "crowd_episodes"):
+    for name in ("prior_episodes", "n_critics", "crowd_episodes", "training_candidates"):
         if getattr(config, name) is not None and not _is_int(getattr(config, name)):
             raise bad(name, "an integer or null")
     for name in _FLOATS:
@@ -247,8 +247,14 @@ class TrainConfig:
         (default). The critic head only; the other heads ignore it
     :param aimed_training: the same aimed starts for training's search too (exploration's
         greedy factors and the greedy action); needs ``aimed_search``
-    :param search_candidates: starts of the critic's search (``candidates`` of
-        :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`)
+    :param search_candidates: starts of the critic's search when acting (``candidates``
+        of :class:`~sb3_toss.bdqn.policies.BranchingQNetwork`, or ``act_candidates`` where
+        ``training_candidates`` differs), and of the crowd stage's proposals
+    :param training_candidates: starts of the searches made while training (the greedy
+        action of the prior and main stages); ``None`` (default): 1024 for the landing
+        critic (at about half the search's cost its greedy tosses land about 2 points less
+        often than with 2,048 starts, ``benchmarks/search_size.py``; acting is unchanged),
+        ``search_candidates`` for any other head
     :param n_critics: critics with their own torsos (critic heads only): the reward critic's
         search maximises their minimum; the landing critic's are an ensemble whose mean
         probability of success it maximises. ``None`` (default): three landing critics (a
@@ -329,6 +335,7 @@ class TrainConfig:
     aimed_search: bool = True
     aimed_training: bool = False
     search_candidates: int = 2048
+    training_candidates: int | None = None
     n_critics: int | None = None
     crowd_episodes: int | None = None
     crowd_k: int = 32
@@ -417,10 +424,11 @@ class TrainConfig:
             "buffer_size",
             "gradient_steps",
             "search_candidates",
+            "training_candidates",
             "n_critics",
         ):
             value = getattr(self, name)
-            if name == "n_critics" and value is None:
+            if name in ("n_critics", "training_candidates") and value is None:
                 continue  # the head's default
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise UsageError(f"{name}={value!r} must be a positive integer")
@@ -503,6 +511,16 @@ class TrainConfig:
         if self.n_critics is not None:
             return self.n_critics
         return 3 if self.head == "landing" else 1
+
+    @property
+    def train_candidates(self) -> int:
+        """``training_candidates``, or the head's default: 1024 starts for the landing critic,
+        ``search_candidates`` for any other head."""
+        if self.training_candidates is not None:
+            return self.training_candidates
+        return (
+            min(1024, self.search_candidates) if self.head == "landing" else self.search_candidates
+        )
 
     def algo_kwargs(self) -> dict[str, Any]:
         """The BranchingDQN keyword arguments this config sets (:data:`ALGO_FIELDS`)."""
@@ -663,7 +681,10 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
 
         kwargs["search_starts"] = aimed_starts_spec(obj, paper_state=config.paper_state)
         kwargs["starts_in_training"] = config.aimed_training or config.head == "landing"
-    kwargs["candidates"] = config.search_candidates
+    kwargs["candidates"] = config.train_candidates
+    if config.train_candidates != config.search_candidates:
+        # Acting (and the crowd stage's proposals) search all of search_candidates.
+        kwargs["act_candidates"] = config.search_candidates
     if config.critics != 1:  # else left to the network's default, as saved before
         kwargs["n_critics"] = config.critics
     if config.head == "landing":

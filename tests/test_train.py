@@ -59,6 +59,8 @@ def test_config_round_trip(tmp_path):
         ({"head": "landing", "aimed_search": False}, "head='landing' needs aimed_search=True"),
         ({"head": "landing", "relabel_ratio": 0.5}, "does not apply to head='landing'"),
         ({"search_candidates": 2.5}, "search_candidates=2.5 must be an integer"),
+        ({"training_candidates": 0}, "training_candidates=0 must be a positive integer"),
+        ({"training_candidates": "all"}, "training_candidates='all' must be an integer or null"),
         ({"relabel_ratio": "most"}, "relabel_ratio='most'"),
         ({"cpattern": 3}, "cpattern=3 must be a C-pattern label"),
         ({"learning_rate": "fast"}, "learning_rate='fast' must be a finite number"),
@@ -636,6 +638,32 @@ def test_an_ensemble_of_landing_critics_from_the_config():
     assert "n_critics" not in policy_kwargs(TrainConfig(n_critics=1), obj)
     assert "n_critics" not in policy_kwargs(TrainConfig(head="critic"), obj)
     assert policy_kwargs(TrainConfig(head="critic", n_critics=2), obj)["n_critics"] == 2
+
+
+def test_the_training_search_has_its_own_number_of_starts():
+    import gymnasium as gym
+
+    from sb3_toss.objects import get_object
+    from sb3_toss.training import TrainConfig, build_model, policy_kwargs
+
+    obj = get_object("O1")
+    # The landing critic trains with 1024 starts and acts with search_candidates...
+    kwargs = policy_kwargs(TrainConfig(), obj)
+    assert (kwargs["candidates"], kwargs["act_candidates"]) == (1024, 2048)
+    kwargs = policy_kwargs(TrainConfig(search_candidates=512), obj)
+    assert kwargs["candidates"] == 512 and "act_candidates" not in kwargs
+    kwargs = policy_kwargs(TrainConfig(training_candidates=300, search_candidates=4096), obj)
+    assert (kwargs["candidates"], kwargs["act_candidates"]) == (300, 4096)
+    # ...any other critic with search_candidates throughout, unless told.
+    kwargs = policy_kwargs(TrainConfig(head="critic"), obj)
+    assert kwargs["candidates"] == 2048 and "act_candidates" not in kwargs
+    kwargs = policy_kwargs(TrainConfig(head="critic", training_candidates=256), obj)
+    assert (kwargs["candidates"], kwargs["act_candidates"]) == (256, 2048)
+    # The built model searches that many: 1024 while training, 2048 when acting.
+    env = gym.make("sb3_toss/Toss-v0", observe_neighbours=True)
+    q_net = build_model(TrainConfig(n_envs=1), env).q_net
+    assert q_net.candidates == 1024 and q_net.act_search[0] == 2048
+    env.close()
 
 
 def test_train_threads_use_the_cores_the_simulators_leave_idle(monkeypatch):

@@ -642,8 +642,9 @@ class BranchingQNetwork(BasePolicy):
         parts = [rows, code]
         if self.crowd["value"]:
             # The critic's opinion as a given, not a path for gradients: the ranker's loss
-            # must not move the critic.
-            value = self._critic(self._without_cells(full), indices).detach()
+            # must not move the critic (and no graph is recorded for it).
+            with th.no_grad():
+                value = self._critic(self._without_cells(full), indices)
             value = value.clamp(1e-6, 1.0 - 1e-6)
             parts.append((th.log(value) - th.log1p(-value)).unsqueeze(-1))
         if self.touch_net is not None:
