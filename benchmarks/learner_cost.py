@@ -1,10 +1,11 @@
 """
 What the learner costs per training step of the default landing critic, before and after
-the cheaper step: a gradient step (batch 64, one thread, as while the simulators toss) with
-the members' losses one by one and Adam's for-loop update against the stacked losses and the
-fused update, and a training search of two observations (``--threads``, two by default, as
-``sb3-toss train --n-envs 2`` has) over every start against the screened one. Both in the same
-process, on a replay buffer of ``--tosses`` real tosses of O1; the median of ``--repeats``.
+the cheaper step. A gradient step (batch 64, one thread, as while the simulators toss): the
+members' losses one by one and Adam's for-loop update, against the stacked losses and the
+fused update. A training search of two observations (``--threads``, two by default, as
+``sb3-toss train --n-envs 2`` has): every one of 2,048 starts with every critic, against the
+default's screened search of its 1,024 starts. Both in the same process, on a replay buffer
+of ``--tosses`` real tosses of O1; the median of ``--repeats``.
 
 Usage::
 
@@ -45,19 +46,22 @@ def gradient_step_ms(model, steps: int, repeats: int) -> float:
     return statistics.median(times)
 
 
-def search_ms(model, obs: np.ndarray, screen: bool, threads: int, repeats: int) -> float:
+def search_ms(model, obs: th.Tensor, before: bool, threads: int, repeats: int) -> float:
+    """Milliseconds per training search: before, 2,048 starts unscreened; else the model's."""
     th.set_num_threads(threads)
-    keep = policies.SCREEN_KEEP
-    if not screen:
-        policies.SCREEN_KEEP = 1 << 30
+    q_net, keep = model.q_net, policies.SCREEN_KEEP
+    candidates = 2048 if before else None
+    if before:
+        policies.SCREEN_KEEP = 1 << 30  # more than any search's starts: no screen
     try:
-        model.policy.predict(obs, deterministic=False)
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            for _ in range(20):
-                model.policy.predict(obs, deterministic=False)
-            times.append(1000 * (time.perf_counter() - start) / 20)
+        with th.no_grad():
+            q_net.critic_greedy(obs, candidates, acting=False)
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                for _ in range(20):
+                    q_net.critic_greedy(obs, candidates, acting=False)
+                times.append(1000 * (time.perf_counter() - start) / 20)
     finally:
         policies.SCREEN_KEEP = keep
     return statistics.median(times)
@@ -81,7 +85,7 @@ def main() -> None:
     model = build_model(config, env)
     model.learning_starts = 1 << 30  # collect only
     model.learn(args.tosses, progress_bar=False)
-    obs = np.stack([env.envs[0].reset(seed=i)[0] for i in range(2)])
+    obs = th.as_tensor(np.stack([env.envs[0].reset(seed=i)[0] for i in range(2)]))
 
     fused = model.policy.optimizer
     stacked = model._landing_loss
@@ -91,15 +95,16 @@ def main() -> None:
     before = gradient_step_ms(model, args.steps, args.repeats)
     model.policy.optimizer, model._landing_loss = fused, stacked
     after = gradient_step_ms(model, args.steps, args.repeats)
-    full = search_ms(model, obs, False, args.threads, args.repeats)
-    screened = search_ms(model, obs, True, args.threads, args.repeats)
+    full = search_ms(model, obs, True, args.threads, args.repeats)
+    screened = search_ms(model, obs, False, args.threads, args.repeats)
     env.close()
 
     rough = "bfloat16" if policies.FAST_BFLOAT16 else "first critic"
     print(f"gradient step (batch 64, 1 thread): {before:.2f} ms one by one, Adam's loop; "
           f"{after:.2f} ms stacked, fused ({after / before:.2f}x)")  # fmt: skip
-    print(f"training search (2 observations, {args.threads} threads): {full:.2f} ms full; "
-          f"{screened:.2f} ms screened by the {rough} ({screened / full:.2f}x)")  # fmt: skip
+    print(f"training search (2 observations, {args.threads} threads): {full:.2f} ms for 2,048 "
+          f"starts in full; {screened:.2f} ms for {model.q_net.candidates} screened by the "
+          f"{rough} ({screened / full:.2f}x)")  # fmt: skip
     step_before, step_after = full + 2 * before, screened + 2 * after
     print(f"learner per step of two tosses: {step_before:.1f} ms -> {step_after:.1f} ms "
           f"({step_after / step_before:.2f}x)")  # fmt: skip

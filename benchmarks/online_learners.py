@@ -185,6 +185,7 @@ TRAIN_ENV = {
     "landing-empty-hist": EMPTY,
     "landing-empty-ef25": EMPTY,
     "landing-empty-ens3": EMPTY,
+    "landing-empty-ens3-t1024": EMPTY,
     "landing-empty-fits": EMPTY,
     "landing-seen": {"neighbours": True, "fill": 0.5, "observe_neighbours": True},
 }
@@ -194,6 +195,15 @@ VARIANTS["landing-hist"] = (HIST, 0.0)  # among the 12 C-patterns
 VARIANTS["landing-empty-hist"] = (HIST, 0.0)
 VARIANTS["landing-empty-ef25"] = ({**LANDING, "exploration_fraction": 0.25}, 0.0)
 VARIANTS["landing-empty-ens3"] = (ENSEMBLE, 0.0)
+#: ``-t1024``: the ensemble with sb3-toss train's 1024 starts in the searches made while
+#: training (acting keeps 2048)
+VARIANTS["landing-empty-ens3-t1024"] = (
+    {
+        **ENSEMBLE,
+        "policy_kwargs": {**ENSEMBLE["policy_kwargs"], "candidates": 1024, "act_candidates": 2048},
+    },
+    0.0,
+)
 #: ``-fits``: the landing critic learns ``info["fits"]`` (in the slot and clear of a box in
 #: every slot beside it) in place of ``info["in_slot"]``
 VARIANTS["landing-empty-fits"] = VARIANTS["landing"]
