@@ -946,9 +946,9 @@ class BranchingQNetwork(BasePolicy):
         searches of training), only the :data:`SCREEN_KEEP` starts a rough pass values most,
         with their full values: the search's choice is the full one's unless its best start
         ranks below that many in the rough pass. The rough pass is bfloat16 on a CPU fast at
-        it, else an ensemble's first critic alone (a third of the work with three critics;
-        on a trained O1 model it chose as the full search did for 95% of 200 observations, at
-        a mean loss of 0.0007 in value); a single float32 critic is not screened."""
+        it, else an ensemble's first critic alone (a third of the work with three critics; on
+        a trained O1 model it chose as the full search did for 97.5% of 200 observations,
+        ``benchmarks/search_screen.py``); a single float32 critic is not screened."""
         if not screen or start.shape[1] <= SCREEN_KEEP:
             return start, self._critic(features, start)
         if FAST_BFLOAT16:
@@ -1144,8 +1144,8 @@ class BranchingDQNPolicy(DQNPolicy):
         ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments,
         excluding the learning rate, to pass to the optimizer (default for Adam:
-        ``fused=True``, the same update in one kernel, about 1 ms less per gradient step of
-        the default landing critic on a CPU)
+        ``fused=True``, the same update in one kernel; with the stacked ensemble loss a
+        gradient step of the default landing critic costs 0.70x, ``benchmarks/learner_cost.py``)
     :param head: ``"branching"``, ``"sequential"`` or ``"critic"``, see
         :class:`BranchingQNetwork`
     :param head_arch: Hidden layer sizes of each sequential head (default ``[128]``)
