@@ -20,6 +20,8 @@ import json
 import math
 import os
 import shutil
+import sys
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -63,6 +65,12 @@ CROWD_SHARE = 0.2
 #: Share of the slots beyond the target's four sides that hold a box in the crowd stage, as
 #: in the task determinator's scenes
 CROWD_FILL = 0.5
+#: ``TrainConfig.time_budget``'s default: 15 minutes of wall time per run
+TIME_BUDGET = 900.0
+#: The crowd playbook's wall time per second of the crowd stage before it, an upper bound:
+#: the playbook built after a full crowd stage took 0.85-1.22 times the stage's time in the
+#: three objects' runs of ``sb3-toss reproduce`` (the time budget's estimate)
+PLAYBOOK_TIME_SHARE = 1.25
 #: ``TrainConfig.head``: the policy's heads, and ``"landing"``: the critic that learns where
 #: the box lands (``policy_kwargs={"head": "critic", "landing": {...}}``)
 TRAIN_HEADS = ("branching", "sequential", "critic", "landing")
@@ -135,6 +143,9 @@ def _check_types(config: TrainConfig) -> None:
         raise bad("action_features", "a name of action features or null")
     if config.crowd_playbook is not None and not isinstance(config.crowd_playbook, bool):
         raise bad("crowd_playbook", "true, false or null")
+    budget = config.time_budget
+    if budget is not None and (not _is_number(budget) or not math.isfinite(budget) or budget <= 0):
+        raise bad("time_budget", "a positive number of seconds or null")
     rounds = config.playbook_rounds
     if rounds is not None:
         from sb3_toss.envs.playbook import check_rounds
@@ -299,6 +310,11 @@ class TrainConfig:
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
         updates one step later; a 100-episode run with two simulators took 0.87x the time)
     :param checkpoint_every: tosses between checkpoints (0: only on interruption)
+    :param time_budget: wall time (s) the run should take, counted from the start of
+        :func:`train`: the crowd stage ends early, and its playbook is built proportionally
+        smaller, where the stage's own pace says the stage and its playbook would end the
+        run after it (:func:`crowd_must_stop`). The prior and main stages always run in
+        full. ``None``: no budget (the run is then the same on any machine for its seed)
     """
 
     object_name: str = "O1"
@@ -348,6 +364,7 @@ class TrainConfig:
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
+    time_budget: float | None = TIME_BUDGET
 
     def __post_init__(self) -> None:
         _check_types(self)
@@ -879,6 +896,44 @@ def _callbacks(
     return CallbackList([log, _Periodic(), *(extra or [])]), log
 
 
+def crowd_must_stop(
+    elapsed: float,
+    crowd_elapsed: float,
+    step_time: float,
+    budget: float,
+    share: float = PLAYBOOK_TIME_SHARE,
+) -> bool:
+    """Whether the crowd stage ends now under a time budget: after one more step of
+    ``step_time`` seconds the run would have taken ``elapsed + step_time``, and the playbook
+    built for the stage's tosses, ``share`` of the stage's time (``crowd_elapsed +
+    step_time``), would end the run after ``budget`` seconds."""
+    return elapsed + step_time + share * (crowd_elapsed + step_time) > budget
+
+
+def _crowd_budget(started: float, budget: float):
+    """A callback that ends the crowd stage where :func:`crowd_must_stop` says so, ``started``
+    being the run's ``time.perf_counter()`` at its start; its ``stopped_at`` is then the
+    stage's toss count."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _CrowdBudget(BaseCallback):
+        stopped_at: int | None = None
+
+        def _on_training_start(self) -> None:
+            self._start, self._steps = time.perf_counter(), 0
+
+        def _on_step(self) -> bool:
+            now = time.perf_counter()
+            self._steps += 1
+            crowd = now - self._start
+            if crowd_must_stop(now - started, crowd, crowd / self._steps, budget):
+                self.stopped_at = int(self.num_timesteps)
+                return False
+            return True
+
+    return _CrowdBudget()
+
+
 def _close(env) -> None:
     """Close a VecEnv, also after Ctrl-C cut a step short: SB3's SubprocVecEnv then waits
     for one reply per simulator, and one already received would never come (a hang)."""
@@ -890,10 +945,12 @@ def _close(env) -> None:
     env.close()
 
 
-def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, model) -> None:
+def _playbook_stage(
+    config: TrainConfig, run_dir: Path, progress_bar: bool, model, crowd_tosses: int
+) -> None:
     """The end of the crowd stage with a playbook: the playbook of the model the crowd stage
-    saved (its ranker's choices are the candidates), put into ``model`` and written into
-    ``model.zip``, its log into ``playbook.csv``."""
+    saved (its ranker's choices are the candidates), sized for the stage's ``crowd_tosses``,
+    put into ``model`` and written into ``model.zip``, its log into ``playbook.csv``."""
     import pandas as pd
 
     from sb3_toss.envs.playbook import LOG_COLUMNS, ROUNDS, build_playbook, combinations, scaled
@@ -910,9 +967,7 @@ def _playbook_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mode
             bar.update(1)
 
     try:
-        candidates, rounds = scaled(
-            config.stage_timesteps("crowd"), config.playbook_rounds or ROUNDS
-        )
+        candidates, rounds = scaled(crowd_tosses, config.playbook_rounds or ROUNDS)
         book, log = build_playbook(
             str(run_dir / "model.zip"),
             kwargs,
@@ -970,6 +1025,7 @@ def train(
     from sb3_toss.callbacks import plot_reward_curve
     from sb3_toss.models import load_buffer, restore
 
+    started = time.perf_counter()
     run_dir = Path(run_dir)
     if not resume:
         if overwrite:
@@ -1016,6 +1072,10 @@ def train(
             state = None
             extra = callback_factory(stage) if callback_factory else None
             callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
+            budget = None
+            if stage == "crowd" and config.time_budget is not None:
+                budget = _crowd_budget(started, config.time_budget)
+                callbacks.callbacks.append(budget)
             try:
                 model.learn(
                     total_timesteps=max(0, total - done),
@@ -1031,9 +1091,17 @@ def train(
             # The crowd stage's model is the run's: acting, it explores no more.
             model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
+            crowd_tosses = min(int(model.num_timesteps), total)
+            if budget is not None and budget.stopped_at is not None:
+                print(
+                    f"time budget {config.time_budget:g} s: the crowd stage stopped after "
+                    f"{crowd_tosses} of its {total} tosses"
+                    + ("; its playbook is built for them" if config.playbook else ""),
+                    file=sys.stderr,
+                )
             if stage == "crowd" and config.playbook:
                 # Before the stage counts as finished: a resume builds it again.
-                _playbook_stage(config, run_dir, progress_bar, model)
+                _playbook_stage(config, run_dir, progress_bar, model, crowd_tosses)
             # The checkpoint now points at the start of the next stage (or the end).
             checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
         finally:

@@ -367,6 +367,52 @@ def test_interrupted_crowd_stage_resumes_from_its_checkpoint(tmp_path):
     assert not log.duplicated(["stage", "env", "timestep"]).any()
 
 
+def test_the_time_budget_rule_at_its_breakpoints():
+    from sb3_toss.training import PLAYBOOK_TIME_SHARE, crowd_must_stop
+
+    assert PLAYBOOK_TIME_SHARE == 1.25
+    # 600 s in, 100 s of crowd stage, 0.06 s a step: 600.06 + 1.25 * 100.06 = 725.135 s.
+    assert not crowd_must_stop(600.0, 100.0, 0.06, 900.0)
+    assert not crowd_must_stop(600.0, 100.0, 0.06, 725.135 + 1e-9)
+    assert crowd_must_stop(600.0, 100.0, 0.06, 725.135 - 1e-9)
+    # 800 s in: the playbook of an 80 s stage would end the run at 900.135 s.
+    assert crowd_must_stop(800.0, 80.0, 0.06, 900.0)
+    assert not crowd_must_stop(800.0, 79.0, 0.06, 900.0)  # 898.885 s
+    # A playbook costing the stage's own time: 800.06 + 80.06 = 880.12 s.
+    assert not crowd_must_stop(800.0, 80.0, 0.06, 900.0, share=1.0)
+
+
+def test_a_time_budget_ends_the_crowd_stage_early_and_the_run_finishes(tmp_path, capsys):
+    config = replace(TINY, prior_episodes=0)
+    assert TrainConfig().time_budget == 900.0 and config.stage_timesteps("crowd") == 10
+    # Gone before the crowd stage starts: it stops after its first step, the main stage whole.
+    short = replace(config, time_budget=1e-3)
+    model = train(short, tmp_path / "short", progress_bar=False)
+    log = pd.read_csv(tmp_path / "short" / "rewards.csv")
+    assert (log["stage"] == "main").sum() == 20 and (log["stage"] == "crowd").sum() == 1
+    assert model.num_timesteps == 1
+    assert "time budget 0.001 s: the crowd stage stopped after 1 of its 10 tosses" in (
+        capsys.readouterr().err
+    )
+    loaded = BranchingDQN.load(tmp_path / "short" / "model.zip")
+    assert loaded.observation_space.shape == (14,)
+    with pytest.raises(ValueError, match="finished"):
+        train(short, tmp_path / "short", resume=True, progress_bar=False)
+    # No budget, or one it fits: the whole stage, and the same main stage.
+    for budget in (None, 900.0):
+        train(replace(config, time_budget=budget), tmp_path / str(budget), progress_bar=False)
+        full = pd.read_csv(tmp_path / str(budget) / "rewards.csv")
+        assert (full["stage"] == "crowd").sum() == 10
+        pd.testing.assert_frame_equal(full[full["stage"] == "main"], log[log["stage"] == "main"])
+    assert "time budget" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("budget", [0, -5.0, "15min", True, float("inf")])
+def test_bad_time_budgets_are_refused(budget):
+    with pytest.raises(ValueError, match="time_budget=.* must be a positive number of seconds"):
+        TrainConfig(time_budget=budget)
+
+
 def test_train_two_envs(tmp_path):
     config = replace(TINY, n_envs=2, prior_episodes=0)
     model = train(config, tmp_path / "run", progress_bar=False)
