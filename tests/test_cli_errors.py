@@ -83,6 +83,8 @@ CASES = [
     ("train --episodes -3", "--episodes -3"),
     ("train --n-envs 0", "--n-envs 0"),
     ("train --seed -1", "--seed -1"),
+    ("train --time-budget -5", "--time-budget -5"),
+    ("train --time-budget nan", "--time-budget nan"),
     ("train --head deep", "'deep'"),
     ("train --cpattern C9F9M9", "C9F9M9"),
     ("train --paper-state --cpattern C2F2M0", "C2F2M0"),

@@ -500,6 +500,10 @@ def test_short_training_beats_random(tmp_path):
         (["--paper-state", "--cpattern", "C1F1M0"], {"relabel": 0.0, "cpattern": "C1F1M0"}),
         ([], {"neighbours": False}),
         (["--neighbours"], {"neighbours": True}),
+        ([], {"time_budget": 900.0}),
+        (["--time-budget", "20"], {"time_budget": 1200.0}),
+        (["--time-budget", "0"], {"time_budget": None}),
+        (["--time-budget", "20", "--set", "time_budget=30"], {"time_budget": 30.0}),
     ],
 )
 def test_train_flags_set_the_learner(argv, expected, tmp_path):

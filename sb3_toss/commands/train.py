@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from dataclasses import replace
@@ -48,6 +49,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--n-envs", type=int, default=None, help="simulators in subprocesses (1)")
     p.add_argument("--seed", type=int, default=None, help="seed (0)")
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="MINUTES",
+        help="wall time the run should take (15; 0: none): the crowd stage ends early, and "
+        "its playbook is built smaller, where they would overrun it",
+    )
     p.add_argument(
         "--paper-state",
         action="store_true",
@@ -150,6 +159,7 @@ def _parse_sets(items: list[str]) -> dict:
 _RUN_FLAGS = (
     "object", "size", "episodes", "prior_episodes", "n_envs", "seed", "paper_state",
     "cpattern", "neighbours", "head", "arm", "config", "run_dir", "set", "save_freq",
+    "time_budget",
 )  # fmt: skip
 
 
@@ -202,6 +212,10 @@ def _config(args: argparse.Namespace):
         changes["neighbours"] = True
     if args.arm is not None:
         changes["arm"] = args.arm
+    if args.time_budget is not None:
+        if not math.isfinite(args.time_budget) or args.time_budget < 0:
+            raise UsageError(f"--time-budget {args.time_budget:g}: minutes, 0 (none) or more")
+        changes["time_budget"] = args.time_budget * 60.0 if args.time_budget > 0 else None
     if args.save_freq is not None:
         if args.save_freq < 0:
             raise UsageError(f"--save-freq {args.save_freq}: must be 0 or more")
