@@ -67,10 +67,14 @@ CROWD_SHARE = 0.2
 CROWD_FILL = 0.5
 #: ``TrainConfig.time_budget``'s default: 15 minutes of wall time per run
 TIME_BUDGET = 900.0
-#: The crowd playbook's wall time per second of the crowd stage before it, an upper bound:
-#: the playbook built after a full crowd stage took 0.85-1.22 times the stage's time in the
-#: three objects' runs of ``sb3-toss reproduce`` (the time budget's estimate)
-PLAYBOOK_TIME_SHARE = 1.25
+#: The crowd playbook's wall time per second of the crowd stage before it, an upper bound
+#: (the time budget's estimate): it took 0.75-1.35 times its stage's in seven runs of
+#: ``sb3-toss reproduce`` on the three objects, with full and with shortened crowd stages
+PLAYBOOK_TIME_SHARE = 1.4
+#: Seconds the time budget keeps for what follows the crowd stage whatever its length: the
+#: playbook's worker processes starting and loading the model, the last saves, the reward
+#: curve's plot
+END_RESERVE = 15.0
 #: ``TrainConfig.head``: the policy's heads, and ``"landing"``: the critic that learns where
 #: the box lands (``policy_kwargs={"head": "critic", "landing": {...}}``)
 TRAIN_HEADS = ("branching", "sequential", "critic", "landing")
@@ -902,12 +906,13 @@ def crowd_must_stop(
     step_time: float,
     budget: float,
     share: float = PLAYBOOK_TIME_SHARE,
+    reserve: float = END_RESERVE,
 ) -> bool:
     """Whether the crowd stage ends now under a time budget: after one more step of
     ``step_time`` seconds the run would have taken ``elapsed + step_time``, and the playbook
     built for the stage's tosses, ``share`` of the stage's time (``crowd_elapsed +
-    step_time``), would end the run after ``budget`` seconds."""
-    return elapsed + step_time + share * (crowd_elapsed + step_time) > budget
+    step_time``), and the ``reserve`` after it would end the run after ``budget`` seconds."""
+    return elapsed + step_time + share * (crowd_elapsed + step_time) + reserve > budget
 
 
 def _crowd_budget(started: float, budget: float):

@@ -368,18 +368,20 @@ def test_interrupted_crowd_stage_resumes_from_its_checkpoint(tmp_path):
 
 
 def test_the_time_budget_rule_at_its_breakpoints():
-    from sb3_toss.training import PLAYBOOK_TIME_SHARE, crowd_must_stop
+    from sb3_toss.training import END_RESERVE, PLAYBOOK_TIME_SHARE, crowd_must_stop
 
-    assert PLAYBOOK_TIME_SHARE == 1.25
-    # 600 s in, 100 s of crowd stage, 0.06 s a step: 600.06 + 1.25 * 100.06 = 725.135 s.
+    assert (PLAYBOOK_TIME_SHARE, END_RESERVE) == (1.4, 15.0)
+    # 600 s in, 100 s of crowd stage, 0.06 s a step: 600.06 + 1.4 * 100.06 + 15 = 755.144 s.
     assert not crowd_must_stop(600.0, 100.0, 0.06, 900.0)
-    assert not crowd_must_stop(600.0, 100.0, 0.06, 725.135 + 1e-9)
-    assert crowd_must_stop(600.0, 100.0, 0.06, 725.135 - 1e-9)
-    # 800 s in: the playbook of an 80 s stage would end the run at 900.135 s.
-    assert crowd_must_stop(800.0, 80.0, 0.06, 900.0)
-    assert not crowd_must_stop(800.0, 79.0, 0.06, 900.0)  # 898.885 s
-    # A playbook costing the stage's own time: 800.06 + 80.06 = 880.12 s.
-    assert not crowd_must_stop(800.0, 80.0, 0.06, 900.0, share=1.0)
+    assert not crowd_must_stop(600.0, 100.0, 0.06, 755.144 + 1e-9)
+    assert crowd_must_stop(600.0, 100.0, 0.06, 755.144 - 1e-9)
+    # 800 s in: the playbook of a 60 s stage and the reserve would end the run at 899.144 s,
+    # of a 61 s stage at 900.544 s.
+    assert not crowd_must_stop(800.0, 60.0, 0.06, 900.0)
+    assert crowd_must_stop(800.0, 61.0, 0.06, 900.0)
+    # A playbook costing the stage's own time and no reserve: 800.06 + 80.06 = 880.12 s.
+    assert not crowd_must_stop(800.0, 80.0, 0.06, 900.0, share=1.0, reserve=0.0)
+    assert crowd_must_stop(800.0, 80.0, 0.06, 880.0, share=1.0, reserve=0.0)
 
 
 def test_a_time_budget_ends_the_crowd_stage_early_and_the_run_finishes(tmp_path, capsys):
