@@ -916,13 +916,12 @@ def crowd_must_stop(
 
 
 def _crowd_budget(started: float, budget: float):
-    """A callback that ends the crowd stage where :func:`crowd_must_stop` says so, ``started``
-    being the run's ``time.perf_counter()`` at its start; its ``stopped_at`` is then the
-    stage's toss count."""
+    """A callback that ends the crowd stage where :func:`crowd_must_stop` says so (then its
+    ``stopped`` is true), ``started`` being the run's ``time.perf_counter()`` at its start."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _CrowdBudget(BaseCallback):
-        stopped_at: int | None = None
+        stopped = False
 
         def _on_training_start(self) -> None:
             self._start, self._steps = time.perf_counter(), 0
@@ -932,7 +931,7 @@ def _crowd_budget(started: float, budget: float):
             self._steps += 1
             crowd = now - self._start
             if crowd_must_stop(now - started, crowd, crowd / self._steps, budget):
-                self.stopped_at = int(self.num_timesteps)
+                self.stopped = True
                 return False
             return True
 
@@ -1075,12 +1074,12 @@ def train(
                 # Resumed at the start of a stage: the stage before it saved its weights.
                 model.set_parameters(str(run_dir / PREVIOUS[stage]), exact_match=True, device="cpu")
             state = None
-            extra = callback_factory(stage) if callback_factory else None
-            callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
+            extra = list(callback_factory(stage) or []) if callback_factory else []
             budget = None
             if stage == "crowd" and config.time_budget is not None:
                 budget = _crowd_budget(started, config.time_budget)
-                callbacks.callbacks.append(budget)
+                extra.append(budget)
+            callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
             try:
                 model.learn(
                     total_timesteps=max(0, total - done),
@@ -1096,17 +1095,18 @@ def train(
             # The crowd stage's model is the run's: acting, it explores no more.
             model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
-            crowd_tosses = min(int(model.num_timesteps), total)
-            if budget is not None and budget.stopped_at is not None:
-                print(
-                    f"time budget {config.time_budget:g} s: the crowd stage stopped after "
-                    f"{crowd_tosses} of its {total} tosses"
-                    + ("; its playbook is built for them" if config.playbook else ""),
-                    file=sys.stderr,
-                )
-            if stage == "crowd" and config.playbook:
-                # Before the stage counts as finished: a resume builds it again.
-                _playbook_stage(config, run_dir, progress_bar, model, crowd_tosses)
+            if stage == "crowd":
+                tosses = min(int(model.num_timesteps), total)
+                if budget is not None and budget.stopped:
+                    print(
+                        f"time budget {config.time_budget:g} s: the crowd stage stopped after "
+                        f"{tosses} of its {total} tosses"
+                        + ("; its playbook is built for them" if config.playbook else ""),
+                        file=sys.stderr,
+                    )
+                if config.playbook:
+                    # Before the stage counts as finished: a resume builds it again.
+                    _playbook_stage(config, run_dir, progress_bar, model, tosses)
             # The checkpoint now points at the start of the next stage (or the end).
             checkpointer.finish_stage(stages[index + 1] if index + 1 < len(stages) else None, stage)
         finally:
