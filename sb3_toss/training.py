@@ -924,13 +924,12 @@ def _crowd_budget(started: float, budget: float):
         stopped = False
 
         def _on_training_start(self) -> None:
-            self._start, self._steps = time.perf_counter(), 0
+            self._start = time.perf_counter()
 
         def _on_step(self) -> bool:
             now = time.perf_counter()
-            self._steps += 1
-            crowd = now - self._start
-            if crowd_must_stop(now - started, crowd, crowd / self._steps, budget):
+            crowd = now - self._start  # SB3 counts the steps: n_calls
+            if crowd_must_stop(now - started, crowd, crowd / self.n_calls, budget):
                 self.stopped = True
                 return False
             return True
