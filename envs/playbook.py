@@ -1,13 +1,16 @@
 """The crowd playbook: one toss per slot and number of boxes beside it, chosen among boxes.
 
-For every slot of the grid and every number of movable neighbours its walls allow (1 to 4),
-the model's own deterministic tosses there (with a trained ranker, its choices among the
-critic's best) and as many steep lobs onto the slot are the candidates; successive halving
-tosses each in scenes of that C-pattern (the boxes beside the slot on random sides, half the
-further slots filled, a fresh grasp per toss) and keeps the candidates that succeeded most
-often (in the slot, the other boxes in place), until one is left. It acts for the model
-wherever that many boxes stand beside that slot, whatever the grasp
-(``BranchingQNetwork``'s ``crowd={"playbook": ...}``).
+For every slot of the grid and every number of movable neighbours its walls allow (1 to 4;
+with ``diagonal``, also none: the slot's only neighbouring boxes stand in its diagonal
+cells), the model's own deterministic tosses there (with a trained ranker, its choices
+among the critic's best) and as many steep lobs onto the slot are the candidates;
+successive halving tosses each in scenes of that C-pattern (the boxes beside the slot on
+random sides, half the further slots filled, a fresh grasp per toss) and keeps the
+candidates that succeeded most often (in the slot, the other boxes in place), until one is
+left. With ``model_candidate`` the model itself, tossing its own choice for each grasp, is
+one more candidate; where it is kept, the entry stays empty and the model goes on choosing
+there. An entry acts for the model wherever that many boxes stand beside that slot, whatever
+the grasp (``BranchingQNetwork``'s ``crowd={"playbook": ..., "diagonal": ...}``).
 Every combination has its own seed, so the result does not depend on the worker count.
 """
 
@@ -44,16 +47,25 @@ FILL = 0.5
 MOST_BESIDE = 4
 #: Columns of the playbook log, one row per candidate and combination
 LOG_COLUMNS = ("row", "col", "cpattern", "action", "tosses", "landed", "chosen")
+#: The log's ``action`` of the model's own choice (``model_candidate``)
+MODEL = "model"
 
 
-def combinations(rows: int = ROWS, cols: int = COLS) -> list[tuple[tuple[int, int], CPattern]]:
-    """Every (slot, C-pattern) with at least one movable neighbour, in grid order."""
+def combinations(
+    rows: int = ROWS, cols: int = COLS, diagonal: bool = False
+) -> list[tuple[tuple[int, int], CPattern]]:
+    """Every (slot, C-pattern) with at least one movable neighbour, in grid order; with
+    ``diagonal`` also each slot's pattern with none (its walls alone)."""
     empty = np.zeros((rows, cols), dtype=bool)
     out = []
     for r in range(rows):
         for c in range(cols):
             walls = side_kinds(empty, r, c).count("wall")
-            out += [((r, c), p) for p in ALL_CPATTERNS if p.n_walls == walls and p.n_movable]
+            out += [
+                ((r, c), p)
+                for p in ALL_CPATTERNS
+                if p.n_walls == walls and (p.n_movable or diagonal)
+            ]
     return out
 
 
@@ -180,31 +192,37 @@ def worker_env():
     return _WORKER["env"]
 
 
-def choose(job: tuple[tuple[int, int], str, int, tuple, int, int]) -> tuple[Any, ...]:
+def choose(job: tuple[tuple[int, int], str, int, tuple, int, int, bool]) -> tuple[Any, ...]:
     """One combination's halving, for a job (slot, pattern name, seed, rounds, candidates,
-    steep lobs): (slot, pattern name, log rows, chosen 0-based bins)."""
-    slot, name, seed, rounds, n_candidates, n_lobs = job
+    steep lobs, model candidate): (slot, pattern name, log rows, chosen 0-based bins, all -1
+    where the model itself was kept)."""
+    slot, name, seed, rounds, n_candidates, n_lobs, with_model = job
     model, env = _WORKER["model"], _WORKER["env"]
     start = np.asarray(model.q_net.action_start)
     options = {"slot": slot, "cpattern": name}
-    candidates: dict[tuple[int, ...], list[bool]] = {
-        a: [] for a in playbook_candidates(slot, name, seed, n_candidates, n_lobs)
-    }
+    # The model first: on a tie it is kept, and the book changes nothing there.
+    candidates: dict[tuple[int, ...] | str, list[bool]] = {MODEL: []} if with_model else {}
+    candidates |= {a: [] for a in playbook_candidates(slot, name, seed, n_candidates, n_lobs)}
     alive = list(candidates)
     for n_scenes, keep in rounds:
         for _ in range(n_scenes):
-            env.reset(options=options)
+            obs, _ = env.reset(options=options)
             for action in alive:  # the same boxes for every candidate, a new grasp each
-                info = env.step(np.asarray(action))[4]
+                if action == MODEL:
+                    toss = model.predict(obs, deterministic=True)[0]
+                else:
+                    toss = np.asarray(action)
+                obs, _, _, _, info = env.step(toss)
                 candidates[action].append(bool(info["success"]))
         # Stable: ties keep the model's own order (its first greedy toss first).
         alive = sorted(alive, key=lambda a: -np.mean(candidates[a]))[:keep]
     chosen = alive[0]
     log = [
-        (*slot, name, " ".join(map(str, a)), len(v), int(sum(v)), a == chosen)
+        (*slot, name, a if a == MODEL else " ".join(map(str, a)), len(v), int(sum(v)), a == chosen)
         for a, v in candidates.items()
     ]
-    return slot, name, log, np.asarray(chosen) - start
+    bins = np.full(len(start), -1) if chosen == MODEL else np.asarray(chosen) - start
+    return slot, name, log, bins
 
 
 def build_playbook(
@@ -216,9 +234,12 @@ def build_playbook(
     candidates: int = CANDIDATES,
     on_done: Callable[[int, int], None] | None = None,
     lobs: int = 0,
+    diagonal: bool = False,
+    model_candidate: bool = False,
 ) -> tuple[np.ndarray, list[tuple]]:
-    """The playbook of a saved model: (rows * cols, :data:`MOST_BESIDE`, n_branches) 0-based
-    bins, -1 where a slot allows fewer boxes beside it, and the log (:data:`LOG_COLUMNS`).
+    """The playbook of a saved model: (rows * cols, :data:`MOST_BESIDE` (+ 1 with
+    ``diagonal``, first), n_branches) 0-based bins, -1 where a slot allows fewer boxes beside
+    it or the model itself was kept, and the log (:data:`LOG_COLUMNS`).
 
     :param model_path: the model ``.zip`` (its deterministic tosses are the candidates)
     :param env_kwargs: ``TossEnv`` arguments of the model's box and arm (``fill`` and the
@@ -229,21 +250,29 @@ def build_playbook(
     :param candidates: deterministic tosses that make the candidates (:data:`CANDIDATES`)
     :param on_done: called with (combinations done, all) after each
     :param lobs: steep lobs added to each combination's candidates (:func:`playbook_candidates`)
+    :param diagonal: also an entry for each slot with no box beside it (:func:`combinations`),
+        for scenes whose only neighbouring boxes stand in its diagonal cells
+    :param model_candidate: the model's own choice competes in every halving
     """
     check_rounds(rounds)
     if candidates < 1:
         raise UsageError(f"playbook candidates={candidates}: must be at least 1")
     if lobs < 0:
         raise UsageError(f"playbook lobs={lobs}: must be 0 or more")
-    # Long enough for every candidate of a round in one scene.
-    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + lobs + 1)
-    jobs = [(slot, p.name, seed, tuple(rounds), candidates, lobs) for slot, p in combinations()]
-    book = np.full((ROWS * COLS, MOST_BESIDE, len(ACTION_NVEC)), -1, dtype=np.int64)
+    # Long enough for every candidate of a round in one scene, the model's own choice too.
+    kwargs = scene_kwargs(env_kwargs, episode_length=candidates + lobs + 2)
+    jobs = [
+        (slot, p.name, seed, tuple(rounds), candidates, lobs, model_candidate)
+        for slot, p in combinations(diagonal=diagonal)
+    ]
+    depth = MOST_BESIDE + int(diagonal)
+    book = np.full((ROWS * COLS, depth, len(ACTION_NVEC)), -1, dtype=np.int64)
     log: list[tuple] = []
 
     def take(results) -> None:
         for done, (slot, name, rows, bins) in enumerate(results, start=1):
-            book[slot[0] * COLS + slot[1], parse_cpattern(name).n_movable - 1] = bins
+            level = parse_cpattern(name).n_movable - 1 + int(diagonal)
+            book[slot[0] * COLS + slot[1], level] = bins
             log.extend(rows)
             if on_done is not None:
                 on_done(done, len(jobs))

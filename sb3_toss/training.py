@@ -69,8 +69,13 @@ CROWD_FILL = 0.5
 TIME_BUDGET = 900.0
 #: The crowd playbook's wall time per second of the crowd stage before it, an upper bound
 #: (the time budget's estimate): it took 0.75-1.35 times its stage's in seven runs of
-#: ``sb3-toss reproduce`` on the three objects, with full and with shortened crowd stages
+#: ``sb3-toss reproduce`` on the three objects, with full and with shortened crowd stages,
+#: for its 62 slot and pattern combinations (:func:`playbook_time_share`)
 PLAYBOOK_TIME_SHARE = 1.4
+#: How much longer the playbook with the diagonal entries and the model among the candidates
+#: (82 combinations) takes to build than the one it was measured for: 1.19 and 1.44 times on
+#: O1's and O2's models (``benchmarks/crowd_playbook.py --variants playbook diagonal-model``)
+DIAGONAL_TIME_GROWTH = 1.45
 #: Seconds the time budget keeps for what follows the crowd stage whatever its length: the
 #: playbook's worker processes starting and loading the model, the last saves, the reward
 #: curve's plot
@@ -110,6 +115,8 @@ _BOOLS = (
     "crowd_value",
     "crowd_touch",
     "playbook_lobs",
+    "playbook_diagonal",
+    "playbook_model",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -309,6 +316,11 @@ class TrainConfig:
         steep lobs onto the slot (``sb3_toss.envs.ballistic.steep_lobs``): between boxes a box
         that drops steeply slides less into them (Table I's mean +5 to +12 points on three
         models, ``benchmarks/crowd_playbook.py --lobs 32``)
+    :param playbook_diagonal: the playbook also keeps a toss for each slot whose only
+        neighbouring boxes stand in its diagonal cells (none beside it: the C-patterns of
+        walls alone among the determinator's boxes), which the ranker chose for before
+    :param playbook_model: the model's own choice, for each grasp, competes in every halving
+        of the playbook; where it is kept the entry stays empty and the model chooses there
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -365,6 +377,8 @@ class TrainConfig:
     crowd_playbook: bool | None = None
     playbook_rounds: tuple[tuple[int, int], ...] | None = None
     playbook_lobs: bool = True
+    playbook_diagonal: bool = True
+    playbook_model: bool = True
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -722,6 +736,8 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
                 from sb3_toss.envs.scene import COLS, ROWS
 
                 kwargs["crowd"]["playbook"] = [ROWS, COLS]
+                if config.playbook_diagonal:  # else as saved before the diagonal entries
+                    kwargs["crowd"]["diagonal"] = True
     return kwargs
 
 
@@ -915,9 +931,16 @@ def crowd_must_stop(
     return elapsed + step_time + share * (crowd_elapsed + step_time) + reserve > budget
 
 
-def _crowd_budget(started: float, budget: float):
+def playbook_time_share(config: TrainConfig) -> float:
+    """:data:`PLAYBOOK_TIME_SHARE` for the run's playbook, :data:`DIAGONAL_TIME_GROWTH` times
+    it with ``playbook_diagonal``."""
+    return PLAYBOOK_TIME_SHARE * (DIAGONAL_TIME_GROWTH if config.playbook_diagonal else 1.0)
+
+
+def _crowd_budget(started: float, budget: float, share: float = PLAYBOOK_TIME_SHARE):
     """A callback that ends the crowd stage where :func:`crowd_must_stop` says so (then its
-    ``stopped`` is true), ``started`` being the run's ``time.perf_counter()`` at its start."""
+    ``stopped`` is true), ``started`` being the run's ``time.perf_counter()`` at its start,
+    ``share`` the playbook's time per second of the stage."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _CrowdBudget(BaseCallback):
@@ -929,7 +952,7 @@ def _crowd_budget(started: float, budget: float):
         def _on_step(self) -> bool:
             now = time.perf_counter()
             crowd = now - self._start  # SB3 counts the steps: n_calls
-            if crowd_must_stop(now - started, crowd, crowd / self.n_calls, budget):
+            if crowd_must_stop(now - started, crowd, crowd / self.n_calls, budget, share):
                 self.stopped = True
                 return False
             return True
@@ -963,7 +986,8 @@ def _playbook_stage(
     if progress_bar:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(combinations()), desc="playbook", unit="slot")
+        total = len(combinations(diagonal=config.playbook_diagonal))
+        bar = tqdm(total=total, desc="playbook", unit="slot")
 
     def on_done(done: int, total: int) -> None:
         if bar is not None:
@@ -980,6 +1004,8 @@ def _playbook_stage(
             candidates=candidates,
             on_done=on_done,
             lobs=candidates if config.playbook_lobs else 0,
+            diagonal=config.playbook_diagonal,
+            model_candidate=config.playbook_model,
         )
     finally:
         if bar is not None:
@@ -1076,7 +1102,8 @@ def train(
             extra = list(callback_factory(stage) or []) if callback_factory else []
             budget = None
             if stage == "crowd" and config.time_budget is not None:
-                budget = _crowd_budget(started, config.time_budget)
+                share = playbook_time_share(config)
+                budget = _crowd_budget(started, config.time_budget, share)
                 extra.append(budget)
             callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
             try:

@@ -126,18 +126,20 @@ def test_torchscript_keeps_the_crowd_ranker(tmp_path, run_cli, value):
 
 def test_torchscript_keeps_the_crowd_playbook(tmp_path, run_cli):
     """The default model's playbook (here random bins): the exported policy tosses its
-    entries where boxes stand beside a slot centre, as the model does."""
+    entries where boxes stand beside a slot centre or at its corners alone, as the model
+    does."""
     from sb3_toss.envs.toss_env import draw_grasp, make_observation
 
     env = TossEnv(observe_neighbours=True)
-    kwargs = {**HEADS["landing"], "crowd": {"k": 8, "value": True, "playbook": [4, 5]}}
+    crowd = {"k": 8, "value": True, "playbook": [4, 5], "diagonal": True}
+    kwargs = {**HEADS["landing"], "crowd": crowd}
     model = BranchingDQN(
         "MlpPolicy", env, policy_kwargs=kwargs, buffer_size=10, seed=0,
         replay_buffer_class=LandingReplayBuffer,
     )  # fmt: skip
     gen = th.Generator().manual_seed(2)
     nvec = th.as_tensor(model.action_space.nvec)
-    book = (th.rand(20, 4, 6, generator=gen) * nvec).long()
+    book = (th.rand(20, 5, 6, generator=gen) * nvec).long()
     for net in (model.q_net, model.q_net_target):
         net.playbook.copy_(book)
         net.crowd_ready.fill_(True)

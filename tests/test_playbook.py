@@ -7,8 +7,10 @@ import pandas as pd
 import pytest
 import torch as th
 
+from sb3_toss.bdqn import BranchingDQN
 from sb3_toss.envs.playbook import (
     LONG_ROUNDS,
+    MODEL,
     ROUNDS,
     build_playbook,
     check_rounds,
@@ -19,7 +21,14 @@ from sb3_toss.envs.toss_env import TossEnv, draw_grasp, make_observation
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
 from sb3_toss.objects import get_object
-from sb3_toss.training import TrainConfig, build_model, train
+from sb3_toss.training import (
+    PLAYBOOK_TIME_SHARE,
+    TrainConfig,
+    build_model,
+    playbook_time_share,
+    policy_kwargs,
+    train,
+)
 
 O1 = get_object("O1")
 
@@ -33,6 +42,18 @@ def test_every_crowded_combination_once():
     assert {p.n_movable for s, p in combos if s == (0, 0)} == {1, 2}
     with pytest.raises(UsageError, match="ending in 1"):
         check_rounds([(4, 2)])
+
+
+def test_the_diagonal_entries_add_each_slots_pattern_of_walls_alone():
+    combos = combinations(diagonal=True)
+    assert len(combos) == 62 + 20
+    alone = {s: p.name for s, p in combos if p.n_movable == 0}
+    assert len(alone) == 20
+    assert alone[(1, 2)] == "C1F1M0" and alone[(0, 2)] == "C2F2M0" and alone[(3, 4)] == "C3F3M0"
+    assert [c for c in combos if c[1].n_movable] == combinations()
+    # The time budget's playbook share grows by the build's measured growth.
+    assert playbook_time_share(TrainConfig()) == pytest.approx(1.4 * 1.45)
+    assert playbook_time_share(TrainConfig(playbook_diagonal=False)) == PLAYBOOK_TIME_SHARE
 
 
 @pytest.fixture(scope="module")
@@ -53,21 +74,26 @@ def observation(env, slot, boxes):
 
 def test_the_playbook_acts_where_boxes_stand_beside_its_slot(playbook_model, tmp_path):
     model, env = playbook_model
-    assert model.q_net.crowd["playbook"] == [4, 5]
-    entry = np.array([1, 2, 3, 4, 5, 6])
+    assert model.q_net.crowd["playbook"] == [4, 5] and model.q_net.crowd["diagonal"]
+    assert model.q_net.playbook.shape == (20, 5, 6)
+    entry, diagonal = np.array([1, 2, 3, 4, 5, 6]), np.array([6, 5, 4, 3, 2, 1])
     with th.no_grad():
-        model.q_net.playbook[1 * 5 + 2, 1] = th.as_tensor(entry)  # slot (1, 2), two boxes
-    two_beside = observation(env, (1, 2), [(0, 2), (1, 3)])
+        model.q_net.playbook[1 * 5 + 2, 2] = th.as_tensor(entry)  # slot (1, 2), two boxes
+        model.q_net.playbook[1 * 5 + 2, 0] = th.as_tensor(diagonal)  # diagonal ones alone
+    two_beside = observation(env, (1, 2), [(0, 2), (1, 3), (0, 1)])
     np.testing.assert_array_equal(model.predict(two_beside, deterministic=True)[0], entry)
-    # Not for one box beside it, nor a box at a corner only, nor another slot: the critic's.
+    at_corners = observation(env, (1, 2), [(0, 1), (2, 3)])
+    np.testing.assert_array_equal(model.predict(at_corners, deterministic=True)[0], diagonal)
+    # Not for one box beside it (no entry), nor no box around it, nor another slot: the
+    # critic's.
     critic = [
         observation(env, (1, 2), [(0, 2)]),
-        observation(env, (1, 2), [(0, 1)]),
+        observation(env, (1, 2), [(3, 2)]),
         observation(env, (2, 2), [(1, 2), (2, 3)]),
     ]
     for obs in critic:
         action = model.predict(obs, deterministic=True)[0]
-        assert not np.array_equal(action, entry)
+        assert not np.array_equal(action, entry) and not np.array_equal(action, diagonal)
         with th.no_grad():
             saved = model.q_net.playbook.clone()
             model.q_net.playbook.fill_(-1)
@@ -80,10 +106,73 @@ def test_the_playbook_acts_where_boxes_stand_beside_its_slot(playbook_model, tmp
     # Saved with the weights: a fresh load acts the same, playbook included.
     model.save(tmp_path / "m.zip")
     loaded = load_toss_model(tmp_path / "m.zip")
-    batch = np.stack([two_beside, *critic, off])
+    batch = np.stack([two_beside, at_corners, *critic, off])
     np.testing.assert_array_equal(
         loaded.predict(batch, deterministic=True)[0], model.predict(batch, deterministic=True)[0]
     )
+
+
+def test_a_playbook_without_diagonal_entries_acts_as_before(playbook_model):
+    _, env = playbook_model
+    config = TrainConfig(crowd_playbook=True, seed=3, playbook_diagonal=False)
+    assert "diagonal" not in policy_kwargs(config, O1)["crowd"]  # as models saved before
+    model = build_model(config, env)
+    assert model.q_net.playbook.shape == (20, 4, 6) and not model.q_net.crowd["diagonal"]
+    entry = np.array([1, 2, 3, 4, 5, 6])
+    with th.no_grad():
+        model.q_net.playbook[1 * 5 + 2, 0] = th.as_tensor(entry)  # one box beside (1, 2)
+    one_beside = observation(env, (1, 2), [(0, 2), (0, 1)])
+    np.testing.assert_array_equal(model.predict(one_beside, deterministic=True)[0], entry)
+    # Boxes at the corners alone: no entry, the ranker's choice.
+    at_corners = observation(env, (1, 2), [(0, 1), (2, 3)])
+    assert not np.array_equal(model.predict(at_corners, deterministic=True)[0], entry)
+    base = policy_kwargs(TrainConfig(crowd_playbook=True), O1)
+    no_book = {k: v for k, v in base["crowd"].items() if k != "playbook"}
+    bad_specs = {
+        "diagonal=True is an entry of the playbook": {**no_book, "diagonal": True},
+        "crowd diagonal=1 must be true or false": {**base["crowd"], "diagonal": 1},
+    }
+    for message, crowd in bad_specs.items():
+        with pytest.raises(UsageError, match=message):
+            BranchingDQN("MlpPolicy", env, policy_kwargs={**base, "crowd": crowd})
+    for key in ("playbook_diagonal", "playbook_model"):
+        assert getattr(TrainConfig(), key)
+        with pytest.raises(UsageError, match=key):
+            TrainConfig(**{key: "yes"})
+
+
+def test_the_model_itself_competes_and_keeps_a_tie(playbook_model, tmp_path):
+    model, _ = playbook_model
+    path = str(tmp_path / "model.zip")
+    with th.no_grad():
+        model.q_net.playbook.fill_(-1)
+    model.save(path)
+    kwargs = {"object_name": "O1", "arm": "hand"}
+    book, log = build_playbook(
+        path, kwargs, 5, rounds=[(2, 1)], candidates=1, diagonal=True, model_candidate=True
+    )
+    log = pd.DataFrame(log, columns=["row", "col", "cpattern", "action"] + ["t", "won", "chosen"])
+    assert len(log.groupby(["row", "col", "cpattern"])) == 82
+    first = log.groupby(["row", "col", "cpattern"]).head(1)
+    assert (first["action"] == MODEL).all() and (first["t"] == 2).all()  # first, every scene
+    for (row, col, name), rows in log.groupby(["row", "col", "cpattern"]):
+        level = get_cpattern_movable(name)
+        chosen = rows[rows["chosen"]].iloc[0]
+        model_row = rows.iloc[0]
+        if chosen["action"] == MODEL:
+            assert (book[row * 5 + col, level] == -1).all()
+            # Kept on a tie: no candidate landed more often than the model's own choice.
+            assert rows["won"].max() == model_row["won"]
+        else:
+            assert chosen["won"] > model_row["won"]
+            bins = np.array(chosen["action"].split(), dtype=int) - model.q_net.action_start.numpy()
+            np.testing.assert_array_equal(book[row * 5 + col, level], bins)
+
+
+def get_cpattern_movable(name: str) -> int:
+    from sb3_toss.patterns import parse_cpattern
+
+    return parse_cpattern(name).n_movable
 
 
 def test_playbook_needs_the_crowd_stage():
@@ -143,16 +232,19 @@ def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_
         **tiny, checkpoint_every=0, crowd_playbook=True, n_envs=2, playbook_rounds=[[1, 2], [1, 1]]
     )
     model = train(config, tmp_path, progress_bar=False)
-    book = model.q_net.playbook.numpy().reshape(4, 5, 4, 6)
+    book = model.q_net.playbook.numpy().reshape(4, 5, 5, 6)
     log = pd.read_csv(tmp_path / "playbook.csv")
     assert log.groupby(["row", "col", "cpattern"])["chosen"].sum().eq(1).all()
-    assert len(log.groupby(["row", "col", "cpattern"])) == 62
-    assert (book[1, 2] >= 0).all()  # an inner slot: one to four boxes beside it
-    assert (book[0, 0, :2] >= 0).all() and (book[0, 0, 2:] == -1).all()  # a corner: two
+    assert len(log.groupby(["row", "col", "cpattern"])) == 82
+    # Where the model itself was kept the entry is empty; else the chosen toss. An inner slot
+    # has an entry for none (boxes at its corners) to four boxes beside it, a corner for none
+    # to two.
     chosen = log[log["chosen"] & (log["row"] == 1) & (log["col"] == 2)]
-    assert {tuple(map(int, a.split())) for a in chosen["action"]} == {
-        tuple(book[1, 2, n]) for n in range(4)
+    assert len(chosen) == 5
+    assert {tuple(map(int, a.split())) for a in chosen["action"] if a != "model"} == {
+        tuple(book[1, 2, n]) for n in range(5) if (book[1, 2, n] >= 0).all()
     }
+    assert (book[0, 0, 3:] == -1).all()
     # The halving kept the candidate that landed most often in the last round it was in, in
     # the run's two rounds of one scene each: two tosses for the winner, one or two for others.
     assert (chosen["tosses"] == 2).all() and log["tosses"].max() == 2

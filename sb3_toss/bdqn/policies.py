@@ -95,11 +95,13 @@ CROWD_DEFAULTS: dict[str, Any] = {
     "touch": False,
     "pick": "ranker",
     "playbook": None,
+    "diagonal": False,
 }
 #: Which of the eight cells (row-major around the target, Toss-v0's ``observe_neighbours``
 #: order) are the target's four sides: a box there is a movable contact of its C-pattern
 SIDE_CELLS = (1, 3, 4, 6)
-#: Most boxes beside a slot: a playbook keeps one action per slot for 1 to 4 of them
+#: Most boxes beside a slot: a playbook keeps one action per slot for 1 to 4 of them (and,
+#: with ``diagonal``, one for a slot with boxes in its diagonal cells alone)
 MAX_SIDES = 4
 #: How a crowd ranker chooses among the critic's ``k`` best where a box stands around the
 #: target: by the ranker's logit, or by the touch head alone (``"touch"``, needs ``touch``):
@@ -158,7 +160,7 @@ def _check_crowd(
             f"crowd cells={cells!r}: need [start, stop] columns inside the {shape} observation, "
             "the target's after them (Toss-v0 with observe_neighbours=True: [4, 12])"
         )
-    for key in ("value", "touch"):
+    for key in ("value", "touch", "diagonal"):
         if not isinstance(spec[key], bool):
             raise UsageError(f"crowd {key}={spec[key]!r} must be true or false")
     if spec["touch"] and cells[1] - cells[0] != 8:
@@ -178,8 +180,11 @@ def _check_crowd(
         if cells[1] - cells[0] != 8:
             raise UsageError(f"crowd playbook needs the eight cells around the target: {cells}")
         book = [int(v) for v in book]
+    elif spec["diagonal"]:
+        raise UsageError("crowd diagonal=True is an entry of the playbook: it needs playbook=...")
     return {
         "playbook": book,
+        "diagonal": spec["diagonal"],
         "k": int(k),
         "net_arch": [int(v) for v in arch],
         "cells": [int(c) for c in cells],
@@ -569,10 +574,12 @@ class BranchingQNetwork(BasePolicy):
             # stage) leaves every action to the critic.
             self.register_buffer("crowd_ready", th.tensor(False))
         if crowd is not None and crowd["playbook"] is not None:
-            # One action (0-based bins) per slot and number of boxes beside it, -1 where none
-            # was chosen; saved with the weights.
+            # One action (0-based bins) per slot and number of boxes beside it (first, with
+            # ``diagonal``, none beside but one in a diagonal cell), -1 where none was chosen;
+            # saved with the weights.
             rows, cols = crowd["playbook"]
-            book = th.full((rows * cols, MAX_SIDES, len(nvec)), -1, dtype=th.int64)
+            depth = MAX_SIDES + int(crowd["diagonal"])
+            book = th.full((rows * cols, depth, len(nvec)), -1, dtype=th.int64)
             self.register_buffer("playbook", book)
 
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
@@ -742,11 +749,13 @@ class BranchingQNetwork(BasePolicy):
 
     def playbook_entry(self, obs: PyTorchObs) -> th.Tensor:
         """The playbook's action (0-based bins) for each observation's slot and number of
-        boxes beside it, -1 where it has none (no box beside the slot, a target that is not
-        a slot centre, or no entry): shape (batch, n_branches)."""
+        boxes beside it, -1 where it has none (no box beside the slot, or with ``diagonal``
+        none in any of the eight cells; a target that is not a slot centre, or no entry):
+        shape (batch, n_branches)."""
         full = super().extract_features(obs, self.features_extractor)
-        start, _ = self.crowd["cells"]
+        start, stop = self.crowd["cells"]
         sides = (full[:, [start + i for i in SIDE_CELLS]] > 0.5).sum(dim=1)
+        diagonal = int(self.crowd["diagonal"])
         rows, cols = self.crowd["playbook"]
         # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
         where = (full[:, -2:] + 1.0) / 2.0 * full.new_tensor([rows, cols]) - 0.5
@@ -754,9 +763,12 @@ class BranchingQNetwork(BasePolicy):
         centre = ((where - cell).abs() < 1e-3).all(dim=1)
         r = cell[:, 0].clamp(0, rows - 1).long()
         c = cell[:, 1].clamp(0, cols - 1).long()
-        entry = self.playbook[r * cols + c, (sides - 1).clamp(min=0)]
+        entry = self.playbook[r * cols + c, (sides - 1 + diagonal).clamp(min=0)]
         inside = (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
-        valid = centre & inside & (sides > 0)
+        boxed = sides > 0
+        if diagonal:
+            boxed = boxed | (full[:, start:stop] > 0.5).any(dim=1)
+        valid = centre & inside & boxed
         return th.where(valid.unsqueeze(1), entry, th.full_like(entry, -1))
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:
