@@ -177,9 +177,11 @@ def _config(args: argparse.Namespace):
         if not run_dir.is_dir():
             raise UsageError(f"--resume '{run_dir}': no such run folder")
         config = TrainConfig.load(run_dir / "config.json")
-        if "crowd_playbook" not in json.loads((run_dir / "config.json").read_text()):
-            # A run from before the playbook: it continues as it was trained, without one.
-            config = replace(config, crowd_playbook=False)
+        saved = json.loads((run_dir / "config.json").read_text())
+        # A run from before the playbook, or before its diagonal entries and the model among
+        # its candidates, continues as it was trained: without them.
+        before = {"crowd_playbook": False, "playbook_diagonal": False, "playbook_model": False}
+        config = replace(config, **{k: v for k, v in before.items() if k not in saved})
         return config, run_dir
     config = TrainConfig.load(args.config) if args.config else TrainConfig()
     changes = {}
