@@ -21,6 +21,7 @@ from sb3_toss.envs.toss_env import TossEnv, draw_grasp, make_observation
 from sb3_toss.errors import UsageError
 from sb3_toss.models import load_toss_model
 from sb3_toss.objects import get_object
+from sb3_toss.patterns import parse_cpattern
 from sb3_toss.training import (
     PLAYBOOK_TIME_SHARE,
     TrainConfig,
@@ -156,7 +157,7 @@ def test_the_model_itself_competes_and_keeps_a_tie(playbook_model, tmp_path):
     first = log.groupby(["row", "col", "cpattern"]).head(1)
     assert (first["action"] == MODEL).all() and (first["t"] == 2).all()  # first, every scene
     for (row, col, name), rows in log.groupby(["row", "col", "cpattern"]):
-        level = get_cpattern_movable(name)
+        level = parse_cpattern(name).n_movable  # 0 for the diagonal entry, first
         chosen = rows[rows["chosen"]].iloc[0]
         model_row = rows.iloc[0]
         if chosen["action"] == MODEL:
@@ -167,12 +168,6 @@ def test_the_model_itself_competes_and_keeps_a_tie(playbook_model, tmp_path):
             assert chosen["won"] > model_row["won"]
             bins = np.array(chosen["action"].split(), dtype=int) - model.q_net.action_start.numpy()
             np.testing.assert_array_equal(book[row * 5 + col, level], bins)
-
-
-def get_cpattern_movable(name: str) -> int:
-    from sb3_toss.patterns import parse_cpattern
-
-    return parse_cpattern(name).n_movable
 
 
 def test_playbook_needs_the_crowd_stage():
