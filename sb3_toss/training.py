@@ -937,7 +937,7 @@ def playbook_time_share(config: TrainConfig) -> float:
     return PLAYBOOK_TIME_SHARE * (DIAGONAL_TIME_GROWTH if config.playbook_diagonal else 1.0)
 
 
-def _crowd_budget(started: float, budget: float, share: float = PLAYBOOK_TIME_SHARE):
+def _crowd_budget(started: float, budget: float, share: float):
     """A callback that ends the crowd stage where :func:`crowd_must_stop` says so (then its
     ``stopped`` is true), ``started`` being the run's ``time.perf_counter()`` at its start,
     ``share`` the playbook's time per second of the stage."""

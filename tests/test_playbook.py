@@ -9,6 +9,7 @@ import torch as th
 
 from sb3_toss.bdqn import BranchingDQN
 from sb3_toss.envs.playbook import (
+    LOG_COLUMNS,
     LONG_ROUNDS,
     MODEL,
     ROUNDS,
@@ -152,10 +153,10 @@ def test_the_model_itself_competes_and_keeps_a_tie(playbook_model, tmp_path):
     book, log = build_playbook(
         path, kwargs, 5, rounds=[(2, 1)], candidates=1, diagonal=True, model_candidate=True
     )
-    log = pd.DataFrame(log, columns=["row", "col", "cpattern", "action"] + ["t", "won", "chosen"])
+    log = pd.DataFrame(log, columns=list(LOG_COLUMNS))
     assert len(log.groupby(["row", "col", "cpattern"])) == 82
     first = log.groupby(["row", "col", "cpattern"]).head(1)
-    assert (first["action"] == MODEL).all() and (first["t"] == 2).all()  # first, every scene
+    assert (first["action"] == MODEL).all() and (first["tosses"] == 2).all()  # first, every scene
     for (row, col, name), rows in log.groupby(["row", "col", "cpattern"]):
         level = parse_cpattern(name).n_movable  # 0 for the diagonal entry, first
         chosen = rows[rows["chosen"]].iloc[0]
@@ -163,9 +164,9 @@ def test_the_model_itself_competes_and_keeps_a_tie(playbook_model, tmp_path):
         if chosen["action"] == MODEL:
             assert (book[row * 5 + col, level] == -1).all()
             # Kept on a tie: no candidate landed more often than the model's own choice.
-            assert rows["won"].max() == model_row["won"]
+            assert rows["landed"].max() == model_row["landed"]
         else:
-            assert chosen["won"] > model_row["won"]
+            assert chosen["landed"] > model_row["landed"]
             bins = np.array(chosen["action"].split(), dtype=int) - model.q_net.action_start.numpy()
             np.testing.assert_array_equal(book[row * 5 + col, level], bins)
 
