@@ -9,12 +9,17 @@ with fresh grasps. ``--fill 0.5`` fills half the slots beyond the target's sides
 pt-table's scenes do (boxes at the slot's corners); ``--fill 0`` is the open container.
 This is what decided the playbook's entries for boxes at the corners alone (``diagonal``):
 with boxes at the corners the picked tosses land more often, in the open container they
-do not, so the model keeps the open container.
+do not, so the model keeps the open container. ``--model-candidate`` lets the model's own
+choice compete in the halving, as the playbook's entries do (where it is kept, the picked
+toss is the model's own), and ``--long`` runs the halving's longer rounds
+(``LONG_ROUNDS``); in the open container, on four models, neither made the picks pay.
 
 Usage::
 
     python benchmarks/walls_alone.py report/seed0/runs/O2/model.zip --fill 0.5
     python benchmarks/walls_alone.py report/seed0/runs/O2/model.zip --fill 0
+    python benchmarks/walls_alone.py report/seed0/runs/O2/model.zip --fill 0 \
+        --model-candidate --long
 """
 
 import argparse
@@ -33,6 +38,14 @@ def main() -> None:
     parser.add_argument("--fill", type=float, default=0.5, help="share of further slots filled")
     parser.add_argument("--per-slot", type=int, default=30, help="tosses per slot and toss")
     parser.add_argument("--seed", type=int, default=11, help="the halving's seed")
+    parser.add_argument(
+        "--model-candidate",
+        action="store_true",
+        help="the model's own choice competes in the halving (as the playbook's model=True)",
+    )
+    parser.add_argument(
+        "--long", action="store_true", help="the halving's longer rounds (LONG_ROUNDS)"
+    )
     args = parser.parse_args()
     config = args.model.parent / "config.json"
     if not args.model.is_file() or not config.is_file():
@@ -56,8 +69,11 @@ def main() -> None:
     for r in range(rows):
         for c in range(cols):
             name = classify_slot(np.zeros((rows, cols), dtype=bool), r, c).name
-            job = ((r, c), name, args.seed, playbook.ROUNDS, 32, 32, False)
-            picked = playbook.choose(job)[3] + start
+            rounds = playbook.LONG_ROUNDS if args.long else playbook.ROUNDS
+            job = ((r, c), name, args.seed, rounds, 32, 32, args.model_candidate)
+            bins = playbook.choose(job)[3]
+            # All -1: the model itself was kept, and it tosses its own choice.
+            picked = None if (bins < 0).all() else bins + start
             env.reset(seed=int(1e6 + r * 10 + c))
             own = hits = 0
             options = {"slot": (r, c), "cpattern": name}
@@ -65,10 +81,15 @@ def main() -> None:
                 obs, _ = env.reset(options=options)
                 action, _ = model.predict(obs, deterministic=True)
                 own += bool(env.step(action)[4]["success"])
-                env.reset(options=options)
-                hits += bool(env.step(picked)[4]["success"])
+                obs, _ = env.reset(options=options)
+                if picked is None:
+                    action, _ = model.predict(obs, deterministic=True)
+                else:
+                    action = picked
+                hits += bool(env.step(action)[4]["success"])
             own_total, picked_total = own_total + own, picked_total + hits
-            print(f"slot ({r}, {c}) {name}: model {own}, picked {hits} of {args.per_slot}")
+            kept = " (the model kept)" if picked is None else ""
+            print(f"slot ({r}, {c}) {name}: model {own}, picked {hits} of {args.per_slot}{kept}")
     n = rows * cols * args.per_slot
     print(f"all slots: model {100 * own_total / n:.1f}%, picked {100 * picked_total / n:.1f}%")
 
