@@ -47,12 +47,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=7)
     args = parser.parse_args()
     config = args.model.parent / "config.json"
-    if not args.model.is_file() or not config.is_file() or args.per_slot < 1:
+    if not args.model.is_file() or not config.is_file():
         parser.exit(
-            2,
-            f"slot_heading.py: {args.model}: no such model or no config.json beside it, "
-            f"or --per-slot {args.per_slot} < 1\n",
+            2, f"slot_heading.py: {args.model}: no such model, or no config.json beside it\n"
         )
+    if args.per_slot < 1:
+        parser.exit(2, f"slot_heading.py: --per-slot {args.per_slot}: must be at least 1\n")
     cfg = json.loads(config.read_text())
     if cfg.get("paper_state"):
         parser.exit(2, f"slot_heading.py: {args.model} observes the paper's state: one slot\n")
