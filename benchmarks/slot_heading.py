@@ -1,7 +1,9 @@
 """
 Where the open container is hard, and whether the critic knows it: per slot, the heading of
-the swing plane against the container's rows, the greedy tosses' share in slot, how far the
-box rolled, its rest across the plane, and the critic's own predicted success of its toss.
+the swing plane against the container's rows, the greedy tosses' share in slot, the critic's
+own predicted success of its toss, the share whose release failed (slipped, not tossed
+forward, or at rest beside the stopped gripper: "did not leave the gripper"), how far the
+box rolled and its rest across the plane.
 
 The swing plane passes the UR5e's shoulder offset (0.1333 m) beside the base axis, so it
 heads along the rows only where a slot lies that far to one side of the base: the plane
@@ -68,7 +70,7 @@ def main() -> None:
     grid, arm = env.world.grid, env.world.arm
     t0 = time.perf_counter()
     print(f"{args.model}: {cfg['object_name']}, {args.per_slot} greedy tosses per slot")
-    print("slot    pattern  heading  in slot  predicted  roll median  |across| median")
+    print("slot    pattern  heading  in slot  predicted  failed  roll median  |across| median")
     rows = []
     for r in range(grid.rows):
         for c in range(grid.cols):
@@ -82,13 +84,17 @@ def main() -> None:
                 p = predicted_success(model, obs, action)
                 info = env.step(action)[4]
                 tosses.append(
-                    (info["released"], info["in_slot"], p, info["theta_roll"], info["dy_signed"])
+                    (
+                        *(info["released"], info["in_slot"], p),
+                        *(info["theta_roll"], info["dy_signed"], bool(info["failure"])),
+                    )
                 )
             x = np.asarray(tosses, dtype=float)
             out = x[x[:, 0] == 1]
             rows.append((r, heading, x[:, 1].mean(), x[:, 2].mean()))
             print(
                 f"({r}, {c})  {name}  {heading:6.1f}  {x[:, 1].mean():7.0%}  {x[:, 2].mean():9.2f}"
+                f"  {x[:, 5].mean():6.0%}"
                 f"  {np.median(out[:, 3]):9.0f} deg  {np.median(np.abs(out[:, 4])):10.3f} m"
             )
     a = np.asarray(rows)
