@@ -7,7 +7,7 @@ box rolled and its rest across the plane.
 
 The swing plane passes the UR5e's shoulder offset (0.1333 m) beside the base axis, so it
 heads along the rows only where a slot lies that far to one side of the base: the plane
-turns away from the rows by up to 41 degrees at the nearest row's far corner. The box is
+turns away from the rows by 39-49 degrees (by box) at the nearest row's column 0. The box is
 held square to the container whatever the heading, so an oblique toss arrives moving
 partly sideways. Greedy tosses with random grasps, no neighbouring boxes, as
 ``toss_accuracy.py``; a landing critic's prediction is its ensemble's mean probability.
@@ -21,6 +21,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -31,7 +32,7 @@ from sb3_toss.models import load_toss_model
 from sb3_toss.patterns import classify_slot
 
 
-def predicted_success(model, obs: np.ndarray, action: np.ndarray) -> float:
+def predicted_success(model: Any, obs: np.ndarray, action: np.ndarray) -> float:
     """A landing critic's probability that ``action`` lands in the slot (NaN for others)."""
     net = model.q_net
     if getattr(net, "landing", None) is None:
