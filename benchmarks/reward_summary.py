@@ -51,7 +51,8 @@ def main() -> None:
     obj = custom_object(*config["size_mm"]) if config.get("size_mm") else None
     grid = Grid(obj or get_object(config["object_name"]))
     aimed_row = main_stage.slot.str.split("-").str[0].astype(int)
-    rest = main_stage.landing_s[main_stage.released.astype(bool)]
+    # As written by pandas, "True"/"False"; compared as text in case the column read as object.
+    rest = main_stage.landing_s[main_stage.released.astype(str) == "True"]
     for row in range(grid.rows):
         distance = plane_distance(grid.slot_center(row, grid.cols // 2), ARM_BASE_XY)
         landed = int(((rest - distance).abs() < grid.pitch[0] / 2).sum())
