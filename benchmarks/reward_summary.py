@@ -32,6 +32,10 @@ def main() -> None:
         parser.error(f"--first {args.first} and --last {args.last} must be at least 1")
     if not (args.run / "rewards.csv").is_file() or not (args.run / "config.json").is_file():
         parser.error(f"{args.run}: no rewards.csv and config.json of a training run")
+    try:
+        config = json.loads((args.run / "config.json").read_text())
+    except ValueError as exc:
+        parser.error(f"{args.run}/config.json: {exc}")
     log = pd.read_csv(args.run / "rewards.csv")
     main_stage = log[log.stage == "main"]
     # Episodes are counted per simulator: one episode is one (episode, env) pair.
@@ -45,7 +49,6 @@ def main() -> None:
         f"{totals.tail(args.last).mean():.1f} over the last {args.last}; "
         f"{last_tosses.in_slot.mean():.1%} of the last {len(last_tosses)} tosses in slot"
     )
-    config = json.loads((args.run / "config.json").read_text())
     if config.get("paper_state"):
         return  # one slot: no rows to compare
     obj = custom_object(*config["size_mm"]) if config.get("size_mm") else None

@@ -56,13 +56,20 @@ def main() -> None:
         )
     if args.per_slot < 1:
         parser.exit(2, f"slot_heading.py: --per-slot {args.per_slot}: must be at least 1\n")
-    cfg = json.loads(config.read_text())
+    th.set_num_threads(1)
+    try:
+        cfg = json.loads(config.read_text())
+    except ValueError as exc:
+        parser.exit(2, f"slot_heading.py: {config}: {exc}\n")
+    try:
+        model = load_toss_model(args.model)  # nothing in the file is unpickled
+    except (ValueError, KeyError, OSError) as exc:  # a file that is no model: names it
+        parser.exit(2, f"slot_heading.py: {exc}\n")
     if cfg.get("paper_state"):
         parser.exit(2, f"slot_heading.py: {args.model} observes the paper's state: one slot\n")
-    th.set_num_threads(1)
-    model = load_toss_model(args.model)
     env = TossEnv(
-        object_name=cfg["object_name"],
+        object_name=cfg.get("object_name", "O1"),
+        size_mm=cfg.get("size_mm"),  # a custom box's run: its size, not the name
         arm=cfg.get("arm", "hand"),
         neighbours=False,
         observe_neighbours=observes_neighbours(model),
@@ -70,7 +77,7 @@ def main() -> None:
     env.reset(seed=args.seed)
     grid, arm = env.world.grid, env.world.arm
     t0 = time.perf_counter()
-    print(f"{args.model}: {cfg['object_name']}, {args.per_slot} greedy tosses per slot")
+    print(f"{args.model}: {env.obj.name}, {args.per_slot} greedy tosses per slot")
     print("slot    pattern  heading  in slot  predicted  failed  roll median  |across| median")
     rows = []
     for r in range(grid.rows):
@@ -92,11 +99,15 @@ def main() -> None:
                 )
             x = np.asarray(tosses, dtype=float)
             out = x[x[:, 0] == 1]
+            # Roll and rest of the released tosses; none released: no figure.
+            roll, across = (
+                (np.median(out[:, 3]), np.median(np.abs(out[:, 4]))) if len(out) else (np.nan,) * 2
+            )
             rows.append((r, heading, x[:, 1].mean(), x[:, 2].mean()))
             print(
                 f"({r}, {c})  {name}  {heading:6.1f}  {x[:, 1].mean():7.0%}  {x[:, 2].mean():9.2f}"
                 f"  {x[:, 5].mean():6.0%}"
-                f"  {np.median(out[:, 3]):9.0f} deg  {np.median(np.abs(out[:, 4])):10.3f} m"
+                f"  {roll:9.0f} deg  {across:10.3f} m"
             )
     a = np.asarray(rows)
     for r in range(grid.rows):

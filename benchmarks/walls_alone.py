@@ -54,14 +54,22 @@ def main() -> None:
         )
     if not 0.0 <= args.fill <= 1.0 or args.per_slot < 1:
         parser.exit(2, f"walls_alone.py: --fill {args.fill} in [0, 1], --per-slot >= 1\n")
-    kwargs = {
-        "object_name": json.loads(config.read_text())["object_name"],
-        "neighbours": True,
-        "fill": args.fill,
-        "observe_neighbours": True,
-        "episode_length": 100,
-    }
-    playbook.init_worker(str(args.model), kwargs)
+    try:
+        saved = json.loads(config.read_text())
+    except ValueError as exc:
+        parser.exit(2, f"walls_alone.py: {config}: {exc}\n")
+    try:
+        kwargs = {
+            "object_name": saved.get("object_name", "O1"),
+            "size_mm": saved.get("size_mm"),  # a custom box's run: its size, not the name
+            "neighbours": True,
+            "fill": args.fill,
+            "observe_neighbours": True,
+            "episode_length": 100,
+        }
+        playbook.init_worker(str(args.model), kwargs)
+    except (ValueError, KeyError, OSError) as exc:  # a file that is no model: names it
+        parser.exit(2, f"walls_alone.py: {exc}\n")
     model, env = playbook._WORKER["model"], playbook._WORKER["env"]
     start = np.asarray(model.q_net.action_start)
     rows, cols = env.world.grid.rows, env.world.grid.cols
