@@ -133,7 +133,9 @@ def report(frame: pd.DataFrame) -> None:
         ("ballistic_error", "ballistic landing error"),
         ("speed", "release speed"),
     ):
-        third = landed.groupby("row")[column].transform(lambda s: pd.qcut(s, 3, labels=False))
+        third = landed.groupby("row")[column].transform(
+            lambda s: pd.qcut(s, 3, labels=False, duplicates="drop")  # a row of few values
+        )
         table = landed.groupby(["row", third]).crowd.mean().unstack()
         print(f"by the {name} along the plane, in thirds within each row (low / mid / high):")
         for r, values in table.iterrows():
@@ -244,6 +246,8 @@ def main() -> None:
         parser.exit(2, f"{name}: {files[1]}: {exc}\n")
     if cfg.get("paper_state") or cfg.get("crowd_episodes") == 0:
         parser.exit(2, f"{name}: {args.run}: no crowd stage in this run\n")
+    if args.slow is not None and cfg.get("crowd_playbook") is False:
+        parser.exit(2, f"{name}: --slow: {args.run} was trained without a playbook\n")
     th.set_num_threads(1)
     t0 = time.perf_counter()
     frame = retoss(args.run, cfg, args.tosses)
