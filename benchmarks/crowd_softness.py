@@ -33,12 +33,13 @@ import torch as th
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 import sb3_toss.models
+from sb3_toss.accuracy import slot_accuracy
 from sb3_toss.envs.ballistic import FEATURES, TossFeatures, toss_features
 from sb3_toss.envs.robot import GraspState, plane_distance
 from sb3_toss.envs.scene import ARM_BASE_XY, SHELF_HEIGHT
 from sb3_toss.envs.toss import execute_toss, lowest_point
 from sb3_toss.envs.toss_env import TossEnv, action_to_angles
-from sb3_toss.patterns import ALL_CPATTERNS, classify_slot
+from sb3_toss.patterns import ALL_CPATTERNS
 
 #: Lowest point this close to the shelf's top: the box has touched down
 TOUCHDOWN = 0.012
@@ -200,21 +201,11 @@ def score_books(run: Path, cfg: dict, lams: list[float], trials: int, per_slot: 
             crowd[pattern.name] = float(np.mean(hits))
         crowd_env.close()
         SLOW["on"] = False  # the open container: the critic's own choice
-        open_env = TossEnv(**kwargs, neighbours=False, observe_neighbours=True)
-        hits = []
-        for r in range(4):
-            for c in range(5):
-                name = classify_slot(np.zeros((4, 5), dtype=bool), r, c).name
-                for k in range(per_slot):
-                    options = {"slot": (r, c), "cpattern": name}
-                    obs, _ = open_env.reset(seed=1000 * r + 100 * c + k, options=options)
-                    hits.append(
-                        bool(open_env.step(model.predict(obs, deterministic=True)[0])[4]["success"])
-                    )
-        open_env.close()
+        table = slot_accuracy(model, kwargs, per_slot, seed=2024)
+        open_share = table.in_slot.sum() / table.tosses.sum()  # no box to move: success
         print(
             f"lam {lam:g}: among boxes {np.mean(list(crowd.values())):.1%} (mean of 12 C-patterns, "
-            f"{trials} each), open container {np.mean(hits):.1%} ({len(hits)}); book built in "
+            f"{trials} each), open container {open_share:.1%} ({table.tosses.sum()}); book built in "
             f"{built:.0f} s, {'the same as' if same else 'not'} the run's own\n  "
             + " ".join(f"{k} {v:.0%}" for k, v in crowd.items()),
             flush=True,
