@@ -89,14 +89,20 @@ def main() -> None:
         parser.exit(2, f"{name}: --scenes {args.scenes}: must be even and at least 4\n")
     try:
         cfg = json.loads(config.read_text())
-        for combo in args.combos:
+    except ValueError as exc:  # a corrupt config names itself
+        parser.exit(2, f"{name}: {config}: {exc}\n")
+    for combo in args.combos:
+        try:
             where, pattern = combo.split(":")
             r, c = (int(v) for v in where.split(","))
-            n_walls = side_kinds(np.zeros((4, 5), dtype=bool), r, c).count("wall")
-            if parse_cpattern(pattern).n_walls != n_walls or not parse_cpattern(pattern).n_movable:
-                raise UsageError(f"{pattern} has no box beside slot ({r}, {c}) or its walls differ")
-    except (ValueError, UsageError) as exc:  # a bad config, combination or pattern
-        parser.exit(2, f"{name}: {exc}\n")
+            walls = side_kinds(np.zeros((4, 5), dtype=bool), r, c).count("wall")
+            kind = parse_cpattern(pattern)
+        except (ValueError, UsageError):
+            parser.exit(2, f"{name}: --combos {combo!r}: expected row,col:CPATTERN in the grid\n")
+        if kind.n_walls != walls or not kind.n_movable:
+            parser.exit(
+                2, f"{name}: --combos {combo}: impossible at that slot, or no box beside it\n"
+            )
     th.set_num_threads(1)
     t0 = time.perf_counter()
     try:
