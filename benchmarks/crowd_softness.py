@@ -43,7 +43,7 @@ from sb3_toss.patterns import ALL_CPATTERNS
 
 #: Lowest point this close to the shelf's top: the box has touched down
 TOUCHDOWN = 0.012
-SPEED = FEATURES.index("speed_s")
+LAND, SPEED = FEATURES.index("land_s"), FEATURES.index("speed_s")
 #: Whether :func:`slow_search`'s ranking acts (among boxes) or the critic's own (the open container)
 SLOW = {"on": False}
 
@@ -97,7 +97,7 @@ def retoss(run: Path, cfg: dict, n: int | None) -> pd.DataFrame:
                 "open": bool(out.in_slot),
                 "touchdown": np.nan if down is None else float(down @ direction),
                 "rest": out.dx_signed,
-                "ballistic_error": float(feat[0]) - plane_distance(centre, ARM_BASE_XY),
+                "ballistic_error": float(feat[LAND]) - plane_distance(centre, ARM_BASE_XY),
                 "speed": float(feat[SPEED]),
             }
         )
