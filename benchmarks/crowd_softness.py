@@ -241,14 +241,20 @@ def main() -> None:
         parser.exit(2, f"{name}: --slow: {args.run} was trained without a playbook\n")
     th.set_num_threads(1)
     t0 = time.perf_counter()
-    frame = retoss(args.run, cfg, args.tosses)
+    try:
+        frame = retoss(args.run, cfg, args.tosses)
+    except (ValueError, KeyError, AttributeError) as exc:  # a log without the run's columns
+        parser.exit(2, f"{name}: {args.run / 'rewards.csv'}: not a training log ({exc!r})\n")
     if frame.empty:
         parser.exit(2, f"{name}: {args.run}: its rewards.csv holds no crowd-stage toss\n")
     print(f"{args.run}: {cfg.get('object_name')}")
     report(frame)
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.slow is not None:
-        score_books(args.run, cfg, args.slow, args.trials, args.per_slot)
+        try:
+            score_books(args.run, cfg, args.slow, args.trials, args.per_slot)
+        except (ValueError, KeyError, OSError) as exc:  # a file that is no model: names it
+            parser.exit(2, f"{name}: {exc}\n")
 
 
 if __name__ == "__main__":
