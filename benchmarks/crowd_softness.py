@@ -24,6 +24,8 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +50,20 @@ LAND, SPEED = FEATURES.index("land_s"), FEATURES.index("speed_s")
 SLOW = {"on": False}
 
 
+def touchdown_along(world: Any, path: list[tuple[tuple, tuple]], slot: tuple[int, int]) -> float:
+    """Where a tossed box first touched down (the first ``path`` sample with its lowest point
+    within :data:`TOUCHDOWN` of the shelf), along the swing plane from ``slot``'s centre
+    (m, beyond positive); NaN if it never did."""
+    centre = world.grid.slot_center(*slot)
+    direction = world.arm.toss_direction(world.arm.aim(centre))
+    for pos, orn in path:
+        if lowest_point(world.sim, world.obj, np.asarray(pos), np.asarray(orn)) < (
+            SHELF_HEIGHT + TOUCHDOWN
+        ):
+            return float((np.asarray(pos[:2]) - centre) @ direction)
+    return float("nan")
+
+
 def retoss(run: Path, cfg: dict, n: int | None) -> pd.DataFrame:
     """The run's first ``n`` crowd-stage tosses again, each alone in the open container."""
     log = pd.read_csv(run / "rewards.csv", low_memory=False)
@@ -62,7 +78,7 @@ def retoss(run: Path, cfg: dict, n: int | None) -> pd.DataFrame:
     )
     env.reset(seed=0)
     world = env.world
-    grid, obj, sim = world.grid, world.obj, world.sim
+    grid = world.grid
     empty = np.zeros((grid.rows, grid.cols), dtype=bool)
     actions = log[[f"a{i}" for i in range(6)]].to_numpy()
     features = toss_features(actions.copy())
@@ -79,23 +95,13 @@ def retoss(run: Path, cfg: dict, n: int | None) -> pd.DataFrame:
         neighbours = world.reset(empty)
         out = execute_toss(world, slot, grasp, *action_to_angles(bins), neighbours, path=path)
         centre = grid.slot_center(*slot)
-        direction = world.arm.toss_direction(world.arm.aim(centre))
-        down = next(
-            (
-                np.asarray(pos[:2]) - centre
-                for pos, orn in path
-                if lowest_point(sim, obj, np.asarray(pos), np.asarray(orn))
-                < SHELF_HEIGHT + TOUCHDOWN
-            ),
-            None,
-        )
         rows.append(
             {
                 "row": slot[0],
                 "cpattern": toss.cpattern,
                 "crowd": str(toss.success) == "True",  # read as text, whatever the dtype
                 "open": bool(out.in_slot),
-                "touchdown": np.nan if down is None else float(down @ direction),
+                "touchdown": touchdown_along(world, path, slot),
                 "rest": out.dx_signed,
                 "ballistic_error": float(feat[LAND]) - plane_distance(centre, ARM_BASE_XY),
                 "speed": float(feat[SPEED]),
@@ -158,17 +164,45 @@ def slow_search(model: Any, lam: float) -> Any:
     return model
 
 
-def score_books(run: Path, cfg: dict, lams: list[float], trials: int, per_slot: int) -> None:
+def crowd_scores(model: Any, kwargs: dict, trials: int) -> dict[str, float]:
+    """The model's success among boxes per C-pattern, ``trials`` scenes each (half the
+    further slots filled, fixed seeds: the same scenes and grasps for every model)."""
+    env = TossEnv(**kwargs, neighbours=True, fill=0.5, observe_neighbours=True)
+    crowd = {}
+    for i, pattern in enumerate(ALL_CPATTERNS):
+        hits = []
+        for k in range(trials):
+            obs, _ = env.reset(seed=50_000 + 1000 * i + k, options={"cpattern": pattern.name})
+            hits.append(bool(env.step(model.predict(obs, deterministic=True)[0])[4]["success"]))
+        crowd[pattern.name] = float(np.mean(hits))
+    env.close()
+    return crowd
+
+
+def run_kwargs(cfg: dict) -> dict:
+    """``TossEnv`` arguments of a run's box and arm."""
+    return {
+        "object_name": cfg.get("object_name", "O1"),
+        "size_mm": cfg.get("size_mm"),
+        "arm": cfg.get("arm", "hand"),
+    }
+
+
+def score_books(
+    run: Path, cfg: dict, wrappers: dict[str, Callable[[Any], Any]], trials: int, per_slot: int
+) -> None:
+    """Rebuild the run's playbook once per ``wrappers`` entry (label: a function that changes
+    a loaded model's search among boxes, while ``SLOW["on"]``) and score each book among boxes
+    and in the open container (there with the critic's own search)."""
     from sb3_toss.envs.playbook import ROUNDS, build_playbook, scaled
 
     crowd_tosses = int((pd.read_csv(run / "rewards.csv", usecols=["stage"]).stage == "crowd").sum())
     candidates, rounds = scaled(crowd_tosses, ROUNDS)
-    kwargs = {"object_name": cfg.get("object_name", "O1"), "size_mm": cfg.get("size_mm")}
-    kwargs["arm"] = cfg.get("arm", "hand")
+    kwargs = run_kwargs(cfg)
     load = sb3_toss.models.load_toss_model
-    for lam in lams:
-        # The playbook's worker loads the model by this name: it gets the slow search too.
-        sb3_toss.models.load_toss_model = lambda *a, lam=lam, **k: slow_search(load(*a, **k), lam)
+    for label, wrap in wrappers.items():
+        # The playbook's worker loads the model by this name: it gets the changed search too.
+        sb3_toss.models.load_toss_model = lambda *a, wrap=wrap, **k: wrap(load(*a, **k))
         t0 = time.perf_counter()
         SLOW["on"] = True
         book, _ = build_playbook(
@@ -187,24 +221,12 @@ def score_books(run: Path, cfg: dict, lams: list[float], trials: int, per_slot: 
         same = bool((model.q_net.playbook.cpu().numpy() == book).all())
         for net in (model.q_net, model.q_net_target):
             net.playbook.copy_(th.as_tensor(book))
-        crowd_env = TossEnv(**kwargs, neighbours=True, fill=0.5, observe_neighbours=True)
-        crowd = {}
-        for i, pattern in enumerate(ALL_CPATTERNS):
-            hits = []
-            for k in range(trials):
-                obs, _ = crowd_env.reset(
-                    seed=50_000 + 1000 * i + k, options={"cpattern": pattern.name}
-                )
-                hits.append(
-                    bool(crowd_env.step(model.predict(obs, deterministic=True)[0])[4]["success"])
-                )
-            crowd[pattern.name] = float(np.mean(hits))
-        crowd_env.close()
+        crowd = crowd_scores(model, kwargs, trials)
         SLOW["on"] = False  # the open container: the critic's own choice
         table = slot_accuracy(model, kwargs, per_slot, seed=2024)
         open_share = table.in_slot.sum() / table.tosses.sum()  # no box to move: success
         print(
-            f"lam {lam:g}: among boxes {np.mean(list(crowd.values())):.1%} (mean of 12 C-patterns, "
+            f"{label}: among boxes {np.mean(list(crowd.values())):.1%} (mean of 12 C-patterns, "
             f"{trials} each), open container {open_share:.1%} ({table.tosses.sum()}); book built in "
             f"{built:.0f} s, {'the same as' if same else 'not'} the run's own\n  "
             + " ".join(f"{k} {v:.0%}" for k, v in crowd.items()),
@@ -252,7 +274,8 @@ def main() -> None:
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.slow is not None:
         try:
-            score_books(args.run, cfg, args.slow, args.trials, args.per_slot)
+            wrappers = {f"lam {lam:g}": partial(slow_search, lam=lam) for lam in args.slow}
+            score_books(args.run, cfg, wrappers, args.trials, args.per_slot)
         except (ValueError, KeyError, OSError) as exc:  # a file that is no model: names it
             parser.exit(2, f"{name}: {exc}\n")
 
