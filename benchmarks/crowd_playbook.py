@@ -20,6 +20,8 @@ Usage::
         --lobs 32 --variants playbook diagonal-model
     python benchmarks/crowd_playbook.py report/seed1/runs/O1/model.zip --object O1 \\
         --as-trained 3186 --seed 1 --variants diagonal-model --save O1-new.zip
+    python benchmarks/crowd_playbook.py report/seed0/runs/O1/model.zip --object O1 \\
+        --as-trained 5304 --seed 0 --variants diagonal-model-critic --n-jobs 1
 """
 
 import argparse
@@ -47,12 +49,15 @@ from sb3_toss.models import load_toss_model
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import ALL_CPATTERNS
 
-#: The builds ``--variants`` compares: (diagonal, model_candidate) of ``build_playbook``
+#: The builds ``--variants`` compares: (diagonal, model_candidate, ranked) of
+#: ``build_playbook``; ``diagonal-model`` is today's training, ``diagonal-model-critic``
+#: training's ``playbook_ranked=false``
 VARIANTS = {
-    "playbook": (False, False),
-    "model": (False, True),
-    "diagonal": (True, False),
-    "diagonal-model": (True, True),
+    "playbook": (False, False, True),
+    "model": (False, True, True),
+    "diagonal": (True, False, True),
+    "diagonal-model": (True, True, True),
+    "diagonal-model-critic": (True, True, False),
 }
 
 
@@ -100,7 +105,8 @@ def main() -> None:
         choices=list(VARIANTS),
         default=["playbook"],
         help="builds to compare: the playbook as before, with the model's own choice among "
-        "the candidates, with entries for boxes in the diagonal cells alone, or both",
+        "the candidates, with entries for boxes in the diagonal cells alone, or both, and "
+        "both with the critic's own choices as candidates (the ranker set aside)",
     )
     parser.add_argument(
         "--save",
@@ -139,7 +145,7 @@ def main() -> None:
     t0 = time.time()
     rows = {}
     for variant in args.variants:
-        diagonal, with_model = VARIANTS[variant]
+        diagonal, with_model, ranked = VARIANTS[variant]
         start = time.time()
         book, log = build_playbook(
             args.model,
@@ -151,6 +157,7 @@ def main() -> None:
             lobs=args.lobs,
             diagonal=diagonal,
             model_candidate=with_model,
+            ranked=ranked,
         )
         tosses = sum(row[4] for row in log)
         kept = sum(row[3] == "model" and row[6] for row in log)
@@ -164,8 +171,11 @@ def main() -> None:
             log_path = Path(args.save).with_name("playbook.csv")
             pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(log_path, index=False)
             print(f"model with its playbook: {args.save}, its log: {log_path}")
-    # A model trained with a playbook (today's default) is scored without it as the ranker.
+    # A model trained with a playbook (today's default) is scored without it as the ranker,
+    # and as trained, with its own.
     rows = {"ranker": with_playbook(model, np.full_like(book, -1), diagonal)} | rows
+    if getattr(model.q_net, "playbook", None) is not None:
+        rows = {"as trained": model} | rows
     print(f"{'model':20} {'mean':>5} {'rho':>5}  " + " ".join(p.name for p in ALL_CPATTERNS))
     # pt-table's scenes and scoring, as online_learners.py measures a learner among boxes.
     scoring = argparse.Namespace(object=obj.name, pt_trials=args.trials)

@@ -215,6 +215,7 @@ def score_books(
             lobs=candidates,
             diagonal=True,
             model_candidate=True,
+            ranked=cfg.get("playbook_ranked", True),
         )
         built = time.perf_counter() - t0
         model = sb3_toss.models.load_toss_model(run / "model.zip")

@@ -13,10 +13,11 @@ container; the best-valued one whose open-container touchdown lies 0-2 cm beyond
 slot's centre (both know the true open-container outcome, which no model has); and the
 critic's value times the head's probability of a touchdown in a window.
 
-``--playbook LO:HI ...`` rebuilds the run's playbook with the critic's proposals among boxes
-ranked by value times the head's probability of a touchdown LO-HI cm beyond the centre
-(``own``: the run's own ranking) and scores each book on the same scenes
-(``crowd_softness.py``'s). ``--refine s1 s2 c1 ...`` lets the critic move each playbook
+``--playbook SHORT:BEYOND ...`` rebuilds the run's playbook with the critic's proposals among
+boxes ranked by value times the head's probability of a touchdown from SHORT cm short of
+the slot's centre to BEYOND cm beyond it (``0:3``: 0-3 cm beyond, ``1:3``: 1 cm short to 3
+beyond) and scores each book on the same scenes (``crowd_softness.py``'s; ``own``: the run's own
+book as trained, not rebuilt). ``--refine s1 s2 c1 ...`` lets the critic move each playbook
 entry, per grasp, to the best-valued action within one or two bins of it in one factor
 (``s1``, ``s2``) or within one bin in every factor (``c1``), and scores that on the same
 scenes (``own``: the entries as built).
@@ -24,7 +25,7 @@ scenes (``own``: the entries as built).
 Usage::
 
     python benchmarks/touchdown_choice.py report/seed0/runs/O1 --scenes 20
-    python benchmarks/touchdown_choice.py report/seed0/runs/O1 --scenes 0 --playbook own 0:3
+    python benchmarks/touchdown_choice.py report/seed0/runs/O1 --scenes 0 --playbook own 0:3 1:3
     python benchmarks/touchdown_choice.py report/seed0/runs/O2 --scenes 0 --refine own s1 c1
 """
 
@@ -289,7 +290,7 @@ def main() -> None:
     parser.add_argument("--tosses", type=int, default=16000, help="main-stage tosses for the head")
     parser.add_argument("--scenes", type=int, default=20, help="scenes per C-pattern (0: none)")
     parser.add_argument("--seed", type=int, default=11)
-    parser.add_argument("--playbook", nargs="+", default=[], metavar="LO:HI")
+    parser.add_argument("--playbook", nargs="+", default=[], metavar="SHORT:BEYOND")
     parser.add_argument("--refine", nargs="+", default=[], choices=("own", "s1", "s2", "c1"))
     parser.add_argument("--trials", type=int, default=30, help="scenes per C-pattern (books)")
     args = parser.parse_args()
@@ -308,13 +309,13 @@ def main() -> None:
         if item == "own":
             windows[item] = None
             continue
-        lo, sep, hi = item.partition(":")
+        short, sep, beyond = item.partition(":")
         try:
-            windows[item] = (float(lo) / 100, float(hi) / 100)
+            windows[item] = (-float(short) / 100, float(beyond) / 100)
         except ValueError:
-            parser.exit(2, f"{name}: --playbook {item!r}: expected LO:HI in cm, or own\n")
+            parser.exit(2, f"{name}: --playbook {item!r}: expected SHORT:BEYOND in cm, or own\n")
         if not sep or windows[item][0] >= windows[item][1]:
-            parser.exit(2, f"{name}: --playbook {item!r}: expected LO:HI with LO < HI (cm)\n")
+            parser.exit(2, f"{name}: --playbook {item!r}: an empty window (cm short:beyond)\n")
     try:
         cfg = json.loads(files[1].read_text())
         model = load_toss_model(files[2])
@@ -334,11 +335,20 @@ def main() -> None:
     if args.scenes:
         choosers(model, head, obj, args.scenes, args.seed)
         print(f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    if windows:
-        wrappers = {
-            label: (lambda m: m) if w is None else (lambda m, w=w: soft_search(m, head, *w))
-            for label, w in windows.items()
-        }
+    if "own" in windows:  # the run's own book as trained: no rebuild needed
+        crowd = crowd_scores(load_toss_model(files[2]), run_kwargs(cfg), args.trials)
+        print(
+            f"own (the run's book): among boxes {np.mean(list(crowd.values())):.1%} (mean of 12 "
+            f"C-patterns, {args.trials} each)\n  "
+            + " ".join(f"{k} {v:.0%}" for k, v in crowd.items()),
+            flush=True,
+        )
+    wrappers = {
+        label: (lambda m, w=w: soft_search(m, head, *w))
+        for label, w in windows.items()
+        if w is not None
+    }
+    if wrappers:
         with th.no_grad():
             score_books(args.run, cfg, wrappers, args.trials, 1)
     for mode in args.refine:

@@ -102,8 +102,9 @@ def scene_kwargs(env_kwargs: dict[str, Any], episode_length: int) -> dict[str, A
 _WORKER: dict[str, Any] = {}
 
 
-def init_worker(model_path: str, env_kwargs: dict[str, Any]) -> None:
-    """Load a worker process's model (its playbook set aside) and ``TossEnv``."""
+def init_worker(model_path: str, env_kwargs: dict[str, Any], ranked: bool = True) -> None:
+    """Load a worker process's model (its playbook set aside) and ``TossEnv``; ``ranked``:
+    see :func:`model_candidates`."""
     import torch as th
 
     from sb3_toss.models import load_toss_model
@@ -120,6 +121,7 @@ def init_worker(model_path: str, env_kwargs: dict[str, Any]) -> None:
             net.playbook.fill_(-1)  # the candidates are the model's own choices, not a book's
     _WORKER["model"] = model
     _WORKER["env"] = TossEnv(**env_kwargs)
+    _WORKER["ranked"] = ranked
 
 
 def _close() -> None:
@@ -137,16 +139,28 @@ def model_candidates(
 ) -> list[tuple[int, ...]]:
     """A worker's model's distinct deterministic tosses at ``slot`` in ``n_candidates``
     scenes of C-pattern ``name``, in the order first tossed; the scenes follow from
-    (``seed``, slot, pattern) alone, and the worker's env goes on from them."""
+    (``seed``, slot, pattern) alone, and the worker's env goes on from them. Unless the
+    worker is ``ranked`` (:func:`init_worker`), they are the critic's own choices, its crowd
+    ranker set aside (``TrainConfig.playbook_ranked``)."""
     model, env = _WORKER["model"], _WORKER["env"]
     index = ALL_CPATTERNS.index(parse_cpattern(name))
     env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
     options = {"slot": slot, "cpattern": name}
     seen: dict[tuple[int, ...], None] = {}
-    for _ in range(n_candidates):
-        obs, _ = env.reset(options=options)
-        action, _ = model.predict(obs, deterministic=True)
-        seen.setdefault(tuple(int(v) for v in action), None)
+    nets = [net for net in (model.q_net, model.q_net_target) if hasattr(net, "crowd_ready")]
+    ready = [bool(net.crowd_ready) for net in nets]
+    try:
+        if not _WORKER.get("ranked", True):
+            for net in nets:
+                net.crowd_ready.fill_(False)
+        for _ in range(n_candidates):
+            obs, _ = env.reset(options=options)
+            action, _ = model.predict(obs, deterministic=True)
+            seen.setdefault(tuple(int(v) for v in action), None)
+    finally:
+        # The model's own choice (``model_candidate``) competes as the model acts.
+        for net, was in zip(nets, ready, strict=True):
+            net.crowd_ready.fill_(was)
     return list(seen)
 
 
@@ -236,6 +250,7 @@ def build_playbook(
     lobs: int = 0,
     diagonal: bool = False,
     model_candidate: bool = False,
+    ranked: bool = True,
 ) -> tuple[np.ndarray, list[tuple]]:
     """The playbook of a saved model: (rows * cols, :data:`MOST_BESIDE` (+ 1 with
     ``diagonal``, first), n_branches) 0-based bins, -1 where a slot allows fewer boxes beside
@@ -253,6 +268,10 @@ def build_playbook(
     :param diagonal: also an entry for each slot with no box beside it (:func:`combinations`),
         for scenes whose only neighbouring boxes stand in its diagonal cells
     :param model_candidate: the model's own choice competes in every halving
+    :param ranked: the candidates are the model's deterministic tosses with its crowd ranker
+        choosing among the critic's best (as the playbooks of runs before
+        ``TrainConfig.playbook_ranked`` were built), else the critic's alone
+        (:func:`model_candidates`)
     """
     check_rounds(rounds)
     if candidates < 1:
@@ -278,13 +297,15 @@ def build_playbook(
                 on_done(done, len(jobs))
 
     if n_jobs == 1:
-        init_worker(model_path, kwargs)
+        init_worker(model_path, kwargs, ranked)
         try:
             take(choose(job) for job in jobs)
         finally:
             _close()
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(n_jobs, initializer=init_worker, initargs=(model_path, kwargs)) as pool:
+        with ctx.Pool(
+            n_jobs, initializer=init_worker, initargs=(model_path, kwargs, ranked)
+        ) as pool:
             take(pool.imap(choose, jobs))
     return book, log

@@ -117,6 +117,7 @@ _BOOLS = (
     "playbook_lobs",
     "playbook_diagonal",
     "playbook_model",
+    "playbook_ranked",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -321,6 +322,12 @@ class TrainConfig:
         walls alone among the determinator's boxes), which the ranker chose for before
     :param playbook_model: the model's own choice, for each grasp, competes in every halving
         of the playbook; where it is kept the entry stays empty and the model chooses there
+    :param playbook_ranked: the playbook's candidates are the model's own tosses with its crowd
+        ranker choosing among the critic's best (default); ``False``: the critic's own
+        choices, the ranker set aside while they are drawn (the model's own choice still
+        competes as the model acts). Measured, not kept: rebuilt so, the playbooks of the
+        report's six models landed no more often among boxes
+        (``benchmarks/crowd_playbook.py --variants diagonal-model-critic``)
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -379,6 +386,7 @@ class TrainConfig:
     playbook_lobs: bool = True
     playbook_diagonal: bool = True
     playbook_model: bool = True
+    playbook_ranked: bool = True
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -975,7 +983,8 @@ def _playbook_stage(
     config: TrainConfig, run_dir: Path, progress_bar: bool, model, crowd_tosses: int
 ) -> None:
     """The end of the crowd stage with a playbook: the playbook of the model the crowd stage
-    saved (its ranker's choices are the candidates), sized for the stage's ``crowd_tosses``,
+    saved (its ranker's choices are the candidates, or without ``playbook_ranked`` the
+    critic's), sized for the stage's ``crowd_tosses``,
     put into ``model`` and written into ``model.zip``, its log into ``playbook.csv``."""
     import pandas as pd
 
@@ -1006,6 +1015,7 @@ def _playbook_stage(
             lobs=candidates if config.playbook_lobs else 0,
             diagonal=config.playbook_diagonal,
             model_candidate=config.playbook_model,
+            ranked=config.playbook_ranked,
         )
     finally:
         if bar is not None:

@@ -296,3 +296,49 @@ def test_the_candidates_add_steep_lobs_onto_the_slot(playbook_model, tmp_path):
     assert TrainConfig().playbook_lobs and not config.playbook_lobs
     with pytest.raises(UsageError, match="playbook_lobs"):
         TrainConfig(playbook_lobs=1)
+
+
+def test_the_candidates_are_the_critics_own_unless_ranked(playbook_model, tmp_path):
+    from sb3_toss.envs import playbook as pb
+
+    model, _ = playbook_model
+    path = str(tmp_path / "model.zip")
+    with th.no_grad():
+        model.q_net.playbook.fill_(-1)
+        for net in (model.q_net, model.q_net_target):
+            net.crowd_ready.fill_(True)  # as after a crowd stage: the ranker acts among boxes
+    model.save(path)
+    slot, name, seed, n = (1, 2), "C3F1M2", 5, 6
+    kwargs = pb.scene_kwargs({"object_name": "O1", "arm": "hand"}, episode_length=n + 2)
+
+    def tosses(ready: bool) -> list[tuple[int, ...]]:
+        # model_candidates' scenes, tossed by the saved model with its ranker on or off.
+        loaded = load_toss_model(path)
+        for net in (loaded.q_net, loaded.q_net_target):
+            net.crowd_ready.fill_(ready)
+        env = TossEnv(**kwargs)
+        index = [p.name for p in pb.ALL_CPATTERNS].index(name)
+        env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
+        out = []
+        for _ in range(n):
+            obs, _ = env.reset(options={"slot": slot, "cpattern": name})
+            out.append(tuple(int(v) for v in loaded.predict(obs, deterministic=True)[0]))
+        env.close()
+        return list(dict.fromkeys(out))
+
+    found = {}
+    for ranked in (False, True):
+        pb.init_worker(path, kwargs, ranked)
+        try:
+            found[ranked] = pb.model_candidates(slot, name, seed, n)
+            # The worker's model still acts with its ranker (its own choice competes so).
+            assert bool(pb._WORKER["model"].q_net.crowd_ready)
+        finally:
+            pb._close()
+    assert found[False] == tosses(False)
+    assert found[True] == tosses(True)
+    # The untrained ranker picks other tosses among the critic's best than the critic does.
+    assert found[False] != found[True]
+    assert TrainConfig().playbook_ranked and not TrainConfig(playbook_ranked=False).playbook_ranked
+    with pytest.raises(UsageError, match="playbook_ranked"):
+        TrainConfig(playbook_ranked="no")
