@@ -64,6 +64,18 @@ def touchdown_along(world: Any, path: list[tuple[tuple, tuple]], slot: tuple[int
     return float("nan")
 
 
+def logged_toss(toss: Any) -> tuple[tuple[int, int], GraspState]:
+    """The slot and grasp of one ``rewards.csv`` row (a pandas ``itertuples`` row)."""
+    slot = tuple(int(v) for v in toss.slot.split("-"))
+    grasp = GraspState(
+        toss.grasp_horizontal,
+        toss.grasp_vertical,
+        math.radians(toss.grasp_angle),  # logged in degrees
+        toss.grasp_width,
+    )
+    return slot, grasp
+
+
 def retoss(run: Path, cfg: dict, n: int | None) -> pd.DataFrame:
     """The run's first ``n`` crowd-stage tosses again, each alone in the open container."""
     log = pd.read_csv(run / "rewards.csv", low_memory=False)
@@ -84,13 +96,7 @@ def retoss(run: Path, cfg: dict, n: int | None) -> pd.DataFrame:
     features = toss_features(actions.copy())
     rows = []
     for toss, bins, feat in zip(log.itertuples(), actions, features, strict=True):
-        slot = tuple(int(v) for v in toss.slot.split("-"))
-        grasp = GraspState(
-            toss.grasp_horizontal,
-            toss.grasp_vertical,
-            math.radians(toss.grasp_angle),  # logged in degrees
-            toss.grasp_width,
-        )
+        slot, grasp = logged_toss(toss)
         path: list[tuple[tuple, tuple]] = []
         neighbours = world.reset(empty)
         out = execute_toss(world, slot, grasp, *action_to_angles(bins), neighbours, path=path)
@@ -236,6 +242,15 @@ def score_books(
     sb3_toss.models.load_toss_model = load
 
 
+def run_files(parser: argparse.ArgumentParser, run: Path, name: str) -> list[Path]:
+    """A training run's ``rewards.csv``, ``config.json`` and ``model.zip``; exit 2 if one
+    is missing."""
+    files = [run / f for f in ("rewards.csv", "config.json", "model.zip")]
+    if not all(f.is_file() for f in files):
+        parser.exit(2, f"{name}: {run}: not a run folder (rewards.csv, config.json, model.zip)\n")
+    return files
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("run", type=Path, help="a training run folder (rewards.csv, config.json)")
@@ -245,11 +260,7 @@ def main() -> None:
     parser.add_argument("--per-slot", type=int, default=10, help="--slow: open tosses per slot")
     args = parser.parse_args()
     name = "crowd_softness.py"
-    files = [args.run / f for f in ("rewards.csv", "config.json", "model.zip")]
-    if not all(f.is_file() for f in files):
-        parser.exit(
-            2, f"{name}: {args.run}: not a run folder (rewards.csv, config.json, model.zip)\n"
-        )
+    files = run_files(parser, args.run, name)
     if (args.tosses is not None and args.tosses < 1) or args.trials < 1 or args.per_slot < 1:
         parser.exit(2, f"{name}: --tosses, --trials and --per-slot must be at least 1\n")
     if args.slow is not None and any(lam < 0 for lam in args.slow):

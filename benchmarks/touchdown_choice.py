@@ -32,7 +32,6 @@ Usage::
 import argparse
 import itertools
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -40,13 +39,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch as th
-from crowd_softness import SLOW, crowd_scores, run_kwargs, score_books, touchdown_along
+from crowd_softness import (
+    SLOW,
+    crowd_scores,
+    logged_toss,
+    run_files,
+    run_kwargs,
+    score_books,
+    touchdown_along,
+)
 from torch import nn
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
 from sb3_toss.commands.pt_table import PT_TABLE_SEED
 from sb3_toss.envs.arrangement import evaluation_set
-from sb3_toss.envs.robot import GraspState, plane_distance
+from sb3_toss.envs.robot import plane_distance
 from sb3_toss.envs.scene import ARM_BASE_XY, Grid, World
 from sb3_toss.envs.toss import execute_toss
 from sb3_toss.envs.toss_env import action_to_angles, make_observation, observes_neighbours
@@ -74,13 +81,7 @@ def retoss_main(run: Path, cfg: dict, n: int, seed: int) -> pd.DataFrame:
     empty = np.zeros((world.grid.rows, world.grid.cols), dtype=bool)
     rows = []
     for toss in log.itertuples():
-        slot = tuple(int(v) for v in toss.slot.split("-"))
-        grasp = GraspState(
-            toss.grasp_horizontal,
-            toss.grasp_vertical,
-            math.radians(toss.grasp_angle),  # logged in degrees
-            toss.grasp_width,
-        )
+        slot, grasp = logged_toss(toss)
         bins = np.array([getattr(toss, f"a{i}") for i in range(6)])
         path: list[tuple[tuple, tuple]] = []
         neighbours = world.reset(empty)
@@ -295,11 +296,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=30, help="scenes per C-pattern (books)")
     args = parser.parse_args()
     name = "touchdown_choice.py"
-    files = [args.run / f for f in ("rewards.csv", "config.json", "model.zip")]
-    if not all(f.is_file() for f in files):
-        parser.exit(
-            2, f"{name}: {args.run}: not a run folder (rewards.csv, config.json, model.zip)\n"
-        )
+    files = run_files(parser, args.run, name)
     if args.tosses < 100 or args.scenes < 0 or args.trials < 1:
         parser.exit(
             2, f"{name}: --tosses must be at least 100, --scenes 0 or more, --trials 1 or more\n"
