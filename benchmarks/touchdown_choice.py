@@ -219,7 +219,7 @@ def choosers(model: Any, head: nn.Module, obj: Any, scenes: int, seed: int) -> N
         "best landing in the open (true)": frame.value + frame.open,
         "best landing in the open 0-2 cm beyond (true)": frame.value + frame.open + soft,
     } | {
-        f"value x head's P(touchdown {w[0]}-{w[1]} cm)": frame.value * frame[f"p{w}"]
+        f"value x head's P(touchdown {w[0]} to {w[1]} cm)": frame.value * frame[f"p{w}"]
         for w in WINDOWS
     }
     table = {}
