@@ -155,19 +155,28 @@ def report(frame: pd.DataFrame) -> None:
             print(f"  row {r}: " + " / ".join(f"{v:6.1%}" for v in values))
 
 
-def slow_search(model: Any, lam: float) -> Any:
-    """``model`` whose critic ranks actions among boxes by value less ``lam`` x release speed."""
-    net = model.q_net
-    critic, features = net._critic, TossFeatures(scaled=False)
+def reranked(model: Any, adjust: Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]) -> Any:
+    """``model`` whose critic ranks actions among boxes (while ``SLOW["on"]``) by
+    ``adjust(value, features, indices)`` instead of its value (the open container, and every
+    critic's own value, as before)."""
+    critic = model.q_net._critic
 
     def ranked(feats: th.Tensor, indices: th.Tensor, each: bool = False, first: bool = False):
         value = critic(feats, indices, each=each, first=first)
         if each or not SLOW["on"]:
             return value
-        return value - lam * features(indices)[..., SPEED].clamp(min=0.0)
+        return adjust(value, feats, indices)
 
-    net._critic = ranked  # this process only: the playbook is built here, in one process
+    model.q_net._critic = ranked  # this process only: the playbook is built here, in one process
     return model
+
+
+def slow_search(model: Any, lam: float) -> Any:
+    """``model`` whose critic ranks actions among boxes by value less ``lam`` x release speed."""
+    features = TossFeatures(scaled=False)
+    return reranked(
+        model, lambda value, _, indices: value - lam * features(indices)[..., SPEED].clamp(min=0.0)
+    )
 
 
 def crowd_scores(model: Any, kwargs: dict, trials: int) -> dict[str, float]:

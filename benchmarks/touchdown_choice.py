@@ -40,9 +40,9 @@ import numpy as np
 import pandas as pd
 import torch as th
 from crowd_softness import (
-    SLOW,
     crowd_scores,
     logged_toss,
+    reranked,
     run_files,
     run_kwargs,
     score_books,
@@ -150,7 +150,6 @@ def fit_head(model: Any, obj: Any, frame: pd.DataFrame, seed: int) -> nn.Module:
 
 
 def window_probability(
-    model: Any,
     head: nn.Module,
     x: th.Tensor,
     prior: th.Tensor,
@@ -194,7 +193,7 @@ def choosers(model: Any, head: nn.Module, obj: Any, scenes: int, seed: int) -> N
                 x, prior = critic_inputs(model, np.repeat(obs[None], K, 0), actions)
                 target = q_net.starts_module.target_distance(features).expand(K)
                 p = {
-                    w: window_probability(model, head, x, prior, target, w[0] / 100, w[1] / 100)
+                    w: window_probability(head, x, prior, target, w[0] / 100, w[1] / 100)
                     for w in WINDOWS
                 }
             for k, bins in enumerate(actions):
@@ -241,20 +240,15 @@ def soft_search(model: Any, head: nn.Module, lo: float, hi: float) -> Any:
     """``model`` whose critic ranks actions among boxes (while ``SLOW["on"]``) by its value
     times the head's probability of a touchdown ``lo``-``hi`` (m) beyond the target."""
     net = model.q_net
-    critic = net._critic
 
-    def ranked(features: th.Tensor, indices: th.Tensor, each: bool = False, first: bool = False):
-        value = critic(features, indices, each=each, first=first)
-        if each or not SLOW["on"]:
-            return value
+    def adjust(value: th.Tensor, features: th.Tensor, indices: th.Tensor) -> th.Tensor:
         code, prior = net._action_code(indices, features.dtype)
         rows = features.unsqueeze(1).expand(-1, indices.shape[1], -1)
         target = net.starts_module.target_distance(features).unsqueeze(1)
         x = th.cat([rows, code], dim=2)
-        return value * window_probability(model, head, x, prior, target, lo, hi)
+        return value * window_probability(head, x, prior, target, lo, hi)
 
-    net._critic = ranked  # this process only: the playbook is built here, in one process
-    return model
+    return reranked(model, adjust)
 
 
 def refined(model: Any, mode: str) -> Any:
@@ -297,9 +291,11 @@ def main() -> None:
     args = parser.parse_args()
     name = "touchdown_choice.py"
     files = run_files(parser, args.run, name)
-    if args.tosses < 100 or args.scenes < 0 or args.trials < 1:
+    if args.tosses < 100 or args.scenes < 0 or args.trials < 1 or args.seed < 0:
         parser.exit(
-            2, f"{name}: --tosses must be at least 100, --scenes 0 or more, --trials 1 or more\n"
+            2,
+            f"{name}: --tosses must be at least 100, --scenes and --seed 0 or more, --trials 1 "
+            "or more\n",
         )
     windows = {}
     for item in args.playbook:

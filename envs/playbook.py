@@ -147,18 +147,19 @@ def model_candidates(
     env.reset(seed=int(np.random.SeedSequence([seed, *slot, index]).generate_state(1)[0]))
     options = {"slot": slot, "cpattern": name}
     seen: dict[tuple[int, ...], None] = {}
-    nets = [net for net in (model.q_net, model.q_net_target) if hasattr(net, "crowd_ready")]
+    # Unranked: the ranker set aside while the candidates are drawn, and put back after, since
+    # the model's own choice (``model_candidate``) competes as the model acts.
+    nets = [] if _WORKER.get("ranked", True) else [model.q_net, model.q_net_target]
+    nets = [net for net in nets if hasattr(net, "crowd_ready")]
     ready = [bool(net.crowd_ready) for net in nets]
+    for net in nets:
+        net.crowd_ready.fill_(False)
     try:
-        if not _WORKER.get("ranked", True):
-            for net in nets:
-                net.crowd_ready.fill_(False)
         for _ in range(n_candidates):
             obs, _ = env.reset(options=options)
             action, _ = model.predict(obs, deterministic=True)
             seen.setdefault(tuple(int(v) for v in action), None)
     finally:
-        # The model's own choice (``model_candidate``) competes as the model acts.
         for net, was in zip(nets, ready, strict=True):
             net.crowd_ready.fill_(was)
     return list(seen)
