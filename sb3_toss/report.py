@@ -20,10 +20,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sb3_toss.commands.reproduce import OWN_RANKING, PAPER_RANKING
+
 ROWS, COLS = 4, 5
 #: The paper's arrangement results (success %, completion time s) for P3, P6, P9
 PAPER_ARRANGEMENT = {"P3": (88.0, 112.0), "P6": (86.0, 80.0), "P9": (68.0, 76.0)}
 PAPER_CHOICE = "P6"
+#: The arrangement's CSV per ranking of the C-patterns: the seed's own Table I (as the
+#: determinator ranks them), and the paper's (its P3, P6 and P9 toss the paper's patterns)
+ARRANGEMENTS = {"our Table I": OWN_RANKING, "the paper's Table I": PAPER_RANKING}
 
 
 def slot_accuracy(models: dict[str, Path], per_slot: int, seed: int) -> pd.DataFrame:
@@ -80,10 +85,14 @@ def tables(out: str | Path, objects: Sequence[str], n_seeds: int) -> dict[str, A
     result["chosen"] = str(fig5b.loc[fig5b["f1+f2 mean"].idxmax(), "policy"])
     result["chosen_per_seed"] = ev.loc[ev["best"].astype(bool), "policy"].to_list()
 
-    ar = pd.concat(_seed_frames(out, n_seeds, "arrange.csv"))
-    arrangement = _spread(ar, ["policy"], "success_rate")
-    times = _spread(ar, ["policy"], "completion_time")
-    arrangement = arrangement.merge(times, on="policy", suffixes=(" success", " time"))
+    parts = []
+    for ranking, name in ARRANGEMENTS.items():
+        ar = pd.concat(_seed_frames(out, n_seeds, name))
+        part = _spread(ar, ["policy"], "success_rate")
+        times = _spread(ar, ["policy"], "completion_time")
+        part = part.merge(times, on="policy", suffixes=(" success", " time"))
+        parts.append(part.assign(ranking=ranking))
+    arrangement = pd.concat(parts, ignore_index=True)
     arrangement["paper success"] = [PAPER_ARRANGEMENT[p][0] for p in arrangement["policy"]]
     arrangement["paper time"] = [PAPER_ARRANGEMENT[p][1] for p in arrangement["policy"]]
     result["arrangement"] = arrangement
@@ -283,6 +292,7 @@ def build_report(
     a = data["arrangement"]
     rows = [
         [
+            r["ranking"],
             r["policy"],
             _with_range(r["mean success"], r["min success"], r["max success"], n_seeds, 0),
             _num(r["paper success"], 0),
@@ -295,8 +305,11 @@ def build_report(
         (
             "Arrangement: P3, P6, P9",
             f"8 boxes of {objects[0]} after 12 preplaced, {budget.arrange_trials} trial(s) per "
-            "policy; our time is simulated motion time, the paper's a real robot's.",
-            [(["policy", "success [%]", "paper [%]", "time [s]", "paper [s]"], rows)],
+            "policy; our time is simulated motion time, the paper's a real robot's. P_k tosses "
+            "the C-patterns of the first k ranks: ranked by our own Table I, as the "
+            "determinator ranks them, or by the paper's, whose P3, P6 and P9 toss the "
+            "paper's patterns.",
+            [(["ranking", "policy", "success [%]", "paper [%]", "time [s]", "paper [s]"], rows)],
             None,
         )
     )
@@ -333,10 +346,12 @@ def build_report(
         f"Table I's rank correlation is {_num(data['spearman'], 2)} (paper's goal 0.8).",
         f"The determinator chose {data['chosen']} where the paper chose {PAPER_CHOICE}.",
     ]
-    p6 = a[a["policy"] == "P6"]
+    p6 = a[a["policy"] == "P6"].set_index("ranking")["mean success"]
     if len(p6):
         differences.append(
-            f"P6 arranged {_num(float(p6['mean success'].iloc[0]), 0)}% of boxes (paper 86%)."
+            "P6 arranged "
+            + " and ".join(f"{_num(float(v), 0)}% of boxes ranked by {k}" for k, v in p6.items())
+            + " (paper 86%)."
         )
     differences += [
         "Our tosser lands fewer boxes in their slots than the paper's (the README's "

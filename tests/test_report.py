@@ -55,13 +55,14 @@ def fake_seed(root: Path, rng: np.random.Generator) -> None:
             "best": np.arange(10) == best,
         }
     ).to_csv(root / "evaluate.csv", index=False)
-    pd.DataFrame(
-        [
-            {"policy": p, "trial": t, "success_rate": rng.integers(0, 9) * 12.5,
-             "completion_time": rng.uniform(20, 60), "n_pt": 3}
-            for p in ("P3", "P6", "P9") for t in range(2)
-        ]
-    ).to_csv(root / "arrange.csv", index=False)  # fmt: skip
+    for name in ("arrange_own.csv", "arrange.csv"):  # our ranking, the paper's
+        pd.DataFrame(
+            [
+                {"policy": p, "trial": t, "success_rate": rng.integers(0, 9) * 12.5,
+                 "completion_time": rng.uniform(20, 60), "n_pt": 3}
+                for p in ("P3", "P6", "P9") for t in range(2)
+            ]
+        ).to_csv(root / name, index=False)  # fmt: skip
     pd.DataFrame(
         [
             {"pattern": p, "object": o, "model": m, "rate": rng.integers(0, 11) * 10.0,
@@ -164,11 +165,17 @@ def test_every_number_comes_from_the_csvs(report):
     chosen = ev.groupby("policy")["f1+f2"].mean().idxmax()
     assert f"Chosen: **{chosen}**" in md
 
-    ar = both("arrange.csv")
-    for row in tables["Arrangement: P3, P6, P9"][1:]:
-        part = ar[ar["policy"] == row[0]]
-        assert row[1] == spread(part["success_rate"], 0)
-        assert row[3] == spread(part["completion_time"], 1)
+    rankings = {"our Table I": both("arrange_own.csv"), "the paper's Table I": both("arrange.csv")}
+    rows = tables["Arrangement: P3, P6, P9"][1:]
+    assert [(r[0], r[1]) for r in rows] == [(k, p) for k in rankings for p in ("P3", "P6", "P9")]
+    for row in rows:
+        ar = rankings[row[0]]
+        part = ar[ar["policy"] == row[1]]
+        assert row[2] == spread(part["success_rate"], 0)
+        assert row[4] == spread(part["completion_time"], 1)
+    for ranking, ar in rankings.items():
+        p6 = ar.loc[ar["policy"] == "P6", "success_rate"].mean()
+        assert f"{p6:.0f}% of boxes ranked by {ranking}" in md
 
     t2 = both("table2.csv")
     for row in tables["Table II: PT success per object"][1:]:

@@ -17,6 +17,8 @@ from sb3_toss.errors import UsageError
 from .pt_table import check_output
 
 TRAINED = ("O1", "O2", "O3")
+#: The arrangement's CSVs: ranked by the seed's own Table I, and by the paper's
+OWN_RANKING, PAPER_RANKING = "arrange_own.csv", "arrange.csv"
 
 
 @dataclass(frozen=True)
@@ -104,15 +106,22 @@ def _stages(args: argparse.Namespace, budget: Budget, out: Path) -> list[Stage]:
         evaluate = ["evaluate", *common, "--object", first, "--table", str(root / "table1.csv")]
         evaluate += ["--seeds", str(budget.eval_seeds), "--out", str(root / "evaluate.csv")]
         evaluate += ["--plot", str(root / "fig5b.png")]
-        # The paper's ranking, so that P3, P6 and P9 toss the paper's C-patterns (a measured
-        # table may rank fewer distinct patterns).
-        arrange = ["arrange", *common, "--object", first, "--table", "paper"]
-        arrange += ["--compare", "P3", "P6", "P9", "--trials", str(budget.arrange_trials)]
-        arrange += ["--out", str(root / "arrange.csv")]
+        # Ranked by this seed's own Table I, as the determinator ranks: the robot tosses
+        # where it knows it lands. Then by the paper's, so that P3, P6 and P9 also toss the
+        # paper's C-patterns, as its robot did.
+        arrange = ["arrange", *common, "--object", first, "--compare", "P3", "P6", "P9"]
+        arrange += ["--trials", str(budget.arrange_trials)]
+        own = [*arrange, "--table", str(root / "table1.csv"), "--out", str(root / OWN_RANKING)]
+        arrange += ["--table", "paper", "--out", str(root / PAPER_RANKING)]
         stages += [
             Stage(f"Tables I and II seed {seed}", root / "table2.csv", tuple(tables)),
             Stage(f"Fig. 5b seed {seed}", root / "evaluate.csv", tuple(evaluate)),
-            Stage(f"arrangement seed {seed}", root / "arrange.csv", tuple(arrange)),
+            Stage(f"arrangement seed {seed}", root / OWN_RANKING, tuple(own)),
+            Stage(
+                f"arrangement by the paper's ranking seed {seed}",
+                root / PAPER_RANKING,
+                tuple(arrange),
+            ),
             Stage(f"toss accuracy seed {seed}", root / "accuracy.csv", seed=seed),
         ]
     return stages
