@@ -271,12 +271,17 @@ def rank_cpatterns(rates: Mapping[CPattern | str, float | None]) -> list[tuple[C
     return ranks
 
 
-def policy_patterns(ranks: Sequence[Sequence[CPattern]]) -> list[frozenset[CPattern]]:
+def policy_patterns(
+    ranks: Sequence[Sequence[CPattern]], at_least: int = 0
+) -> list[frozenset[CPattern]]:
     """Policy patterns from ranks: ``P_k`` tosses the C-patterns of the first ``k`` ranks.
 
     ``P0`` is the empty set (all PP); the last, ``P_len(ranks)``, tosses every ranked pattern.
 
     :param ranks: output of :func:`rank_cpatterns`
+    :param at_least: this many patterns at the least: a table with fewer ranks tosses every
+        ranked pattern from ``P_len(ranks)`` on (so that the paper's ``P0..P9`` exist
+        whatever a measured table's ties)
     """
     policies = [frozenset()]
     tossed: set[CPattern] = set()
@@ -287,7 +292,7 @@ def policy_patterns(ranks: Sequence[Sequence[CPattern]]) -> list[frozenset[CPatt
                 raise UsageError(f"C-pattern {pattern} appears in more than one rank")
             tossed.add(pattern)
         policies.append(frozenset(tossed))
-    return policies
+    return policies + [policies[-1]] * max(0, at_least - len(policies))
 
 
 def policy_name(index: int) -> str:

@@ -157,7 +157,19 @@ def test_ranking_ties_missing_and_nan():
     distinct = rank_cpatterns({p: float(i) for i, p in enumerate(ALL_CPATTERNS)})
     assert len(distinct) == 12 and distinct[0] == (ALL_CPATTERNS[-1],)
     assert len(policy_patterns(distinct)) == 13
+    assert len(policy_patterns(distinct, at_least=10)) == 13  # never cut
     assert rank_cpatterns({}) == [ALL_CPATTERNS]
+
+
+def test_a_table_with_few_ranks_tosses_everything_from_its_last_rank_on():
+    """A measured table of two distinct rates (one trial per pattern) still has P0..P9: P2
+    and after toss all 12 patterns; P1 the better ones alone."""
+    rates = {p: 100.0 if i < 4 else 0.0 for i, p in enumerate(ALL_CPATTERNS)}
+    policies = policy_patterns(rank_cpatterns(rates), at_least=10)
+    assert len(policies) == 10
+    assert policies[0] == frozenset()
+    assert policies[1] == frozenset(ALL_CPATTERNS[:4])
+    assert all(policies[k] == frozenset(ALL_CPATTERNS) for k in range(2, 10))
     with pytest.raises(ValueError, match="unknown C-pattern 'C9'"):
         rank_cpatterns({"C9": 1.0})
 

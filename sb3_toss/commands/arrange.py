@@ -22,6 +22,8 @@ from sb3_toss.errors import UsageError
 
 # The paper's real-robot results (Sec. V): success rate [%], completion time [s] of 8 tasks.
 PAPER_RESULTS = {"P3": (88.0, 112.0), "P6": (86.0, 80.0), "P9": (68.0, 76.0)}
+#: The paper's policy patterns, P0..P9 (its Table I has nine ranks)
+PAPER_PATTERNS = 10
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, "--out", (".csv",))
     check_output(args.raw, "--raw", (".csv",))
     obj = get_object(args.object)
-    policies = policy_patterns(rank_cpatterns(rates_from_table(args.table)))
+    # The paper's P0..P9 always exist: a measured table with fewer distinct rates (ties,
+    # few trials) tosses every pattern from its last rank on.
+    policies = policy_patterns(rank_cpatterns(rates_from_table(args.table)), PAPER_PATTERNS)
     names = args.compare or [args.policy]
     indices = [parse_policy_pattern(n, len(policies)) for n in names]
     chosen = [(f"P{i}", policies[i]) for i in indices]
