@@ -33,7 +33,7 @@ class Budget:
 
 
 QUICK = Budget(episodes=100, trials=5, eval_seeds=1, arrange_trials=2, per_slot=3)
-FULL = Budget(episodes=None, trials=30, eval_seeds=3, arrange_trials=10, per_slot=15)
+FULL = Budget(episodes=None, trials=90, eval_seeds=3, arrange_trials=10, per_slot=15)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
