@@ -87,7 +87,10 @@ def tables(out: str | Path, objects: Sequence[str], n_seeds: int) -> dict[str, A
 
     parts = []
     for ranking, name in ARRANGEMENTS.items():
+        # Each seed's mean over its trials first: a range is over the seeds, as elsewhere.
         ar = pd.concat(_seed_frames(out, n_seeds, name))
+        ar = ar.groupby(["seed", "policy"], sort=False)[["success_rate", "completion_time"]]
+        ar = ar.mean().reset_index()
         part = _spread(ar, ["policy"], "success_rate")
         times = _spread(ar, ["policy"], "completion_time")
         part = part.merge(times, on="policy", suffixes=(" success", " time"))

@@ -165,7 +165,14 @@ def test_every_number_comes_from_the_csvs(report):
     chosen = ev.groupby("policy")["f1+f2"].mean().idxmax()
     assert f"Chosen: **{chosen}**" in md
 
-    rankings = {"our Table I": both("arrange_own.csv"), "the paper's Table I": both("arrange.csv")}
+    def per_seed(name):  # each seed's mean over its trials: ranges are over the seeds
+        frames = [pd.read_csv(s / name).groupby("policy").mean().reset_index() for s in seeds]
+        return pd.concat(frames)
+
+    rankings = {
+        "our Table I": per_seed("arrange_own.csv"),
+        "the paper's Table I": per_seed("arrange.csv"),
+    }
     rows = tables["Arrangement: P3, P6, P9"][1:]
     assert [(r[0], r[1]) for r in rows] == [(k, p) for k in rankings for p in ("P3", "P6", "P9")]
     for row in rows:
