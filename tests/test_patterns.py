@@ -159,6 +159,8 @@ def test_ranking_ties_missing_and_nan():
     assert len(policy_patterns(distinct)) == 13
     assert len(policy_patterns(distinct, at_least=10)) == 13  # never cut
     assert rank_cpatterns({}) == [ALL_CPATTERNS]
+    with pytest.raises(ValueError, match="unknown C-pattern 'C9'"):
+        rank_cpatterns({"C9": 1.0})
 
 
 def test_a_table_with_few_ranks_tosses_everything_from_its_last_rank_on():
@@ -170,8 +172,6 @@ def test_a_table_with_few_ranks_tosses_everything_from_its_last_rank_on():
     assert policies[0] == frozenset()
     assert policies[1] == frozenset(ALL_CPATTERNS[:4])
     assert all(policies[k] == frozenset(ALL_CPATTERNS) for k in range(2, 10))
-    with pytest.raises(ValueError, match="unknown C-pattern 'C9'"):
-        rank_cpatterns({"C9": 1.0})
 
 
 def test_parse_policy_pattern():

@@ -22,8 +22,6 @@ from sb3_toss.errors import UsageError
 
 # The paper's real-robot results (Sec. V): success rate [%], completion time [s] of 8 tasks.
 PAPER_RESULTS = {"P3": (88.0, 112.0), "P6": (86.0, 80.0), "P9": (68.0, 76.0)}
-#: The paper's policy patterns, P0..P9 (its Table I has nine ranks)
-PAPER_PATTERNS = 10
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     obj = get_object(args.object)
     # The paper's P0..P9 always exist: a measured table with fewer distinct rates (ties,
     # few trials) tosses every pattern from its last rank on.
-    policies = policy_patterns(rank_cpatterns(rates_from_table(args.table)), PAPER_PATTERNS)
+    paper = policy_patterns(rank_cpatterns(rates_from_table("paper")))
+    policies = policy_patterns(rank_cpatterns(rates_from_table(args.table)), len(paper))
     names = args.compare or [args.policy]
     indices = [parse_policy_pattern(n, len(policies)) for n in names]
     chosen = [(f"P{i}", policies[i]) for i in indices]
