@@ -4,8 +4,9 @@ Toss accuracy of a trained model: the share of greedy tosses upright in their sl
 Target-conditioned models toss ``--per-slot`` times at every slot of the 4 x 5 grid with no
 neighbouring boxes (C1F1M0 inside, C2F2M0 along one wall, C3F3M0 in a corner); printed per
 slot (a 4 x 5 table, row 0 nearest the arm), per row and in all, then the share that would
-also have missed a box standing at every neighbour's centre and the share that slipped in
-the hand before release. Models trained with the
+also have missed a box standing at every neighbour's centre, the share that slipped in
+the hand before release, and how many released boxes tumbled (rolled over by more than
+60 degrees before they came to rest) and how often those and the others landed. Models trained with the
 paper's 4-value state toss ``--tosses`` times at their one slot in C1F1M0. Every toss has a
 fresh random grasp; the physics is the training's (``--arm``).
 
@@ -26,7 +27,7 @@ import numpy as np
 import torch as th
 
 import sb3_toss  # noqa: F401  (registers sb3_toss/Toss-v0)
-from sb3_toss.accuracy import slot_accuracy
+from sb3_toss.accuracy import TUMBLE_DEG, slot_accuracy
 from sb3_toss.models import load_toss_model
 
 
@@ -97,6 +98,15 @@ def main() -> None:
         f"of all tosses: {table['fits'].sum() / n:.1%} in slot and clear of a box at every "
         f"neighbour's centre, {table['slipped'].sum() / n:.1%} slipped in the hand"
     )
+    # Every toss in slot was released, so the calm ones' share follows from the counts.
+    released, tumbled, tumbled_in = (table[c].sum() for c in ("released", "tumbled", "tumbled_in"))
+    if tumbled < released:
+        calm_in = (table["in_slot"].sum() - tumbled_in) / (released - tumbled)
+        print(
+            f"{tumbled / released:.1%} of the released tosses tumbled (rolled over "
+            f"{TUMBLE_DEG:.0f} deg before rest) and landed {tumbled_in / max(tumbled, 1):.1%} "
+            f"of the time, the others {calm_in:.1%}"
+        )
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 

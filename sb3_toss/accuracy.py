@@ -7,6 +7,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+#: A released box that rolled by more than this (degrees, about the axis across the swing
+#: plane, from release to rest) tumbled: end over end rather than dropped onto its base
+TUMBLE_DEG = 60.0
+
 
 def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: int) -> pd.DataFrame:
     """Greedy tosses with random grasps at every slot of the 4 x 5 grid, no neighbouring
@@ -18,8 +22,11 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     :param per_slot: tosses per slot
     :param seed: seed of the scenes and grasps
     :return: one row per slot: ``row``, ``col``, ``tosses``, ``in_slot``, and how many of
-        those tosses also ``fits`` (clear of a box at every neighbour's centre) and how many
-        ``slipped`` in the hand before release
+        those tosses also ``fits`` (clear of a box at every neighbour's centre), how many
+        ``slipped`` in the hand before release, how many were ``released``, how many of
+        those ``tumbled`` (rolled
+        by more than :data:`TUMBLE_DEG` before coming to rest) and how many of those landed
+        in slot (``tumbled_in``)
     """
     from sb3_toss.envs.toss import SLIPPED
     from sb3_toss.envs.toss_env import TossEnv, observes_neighbours
@@ -37,7 +44,7 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     records = []
     for slot in slots:
         pattern = classify_slot(np.zeros((rows, cols), dtype=bool), *slot).name
-        hits = fits = slipped = 0
+        hits = fits = slipped = released = tumbled = tumbled_in = 0
         for _ in range(per_slot):
             obs, _ = env.reset(options={"slot": slot, "cpattern": pattern})
             action, _ = model.predict(obs, deterministic=True)
@@ -45,9 +52,14 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
             hits += bool(info["in_slot"])
             fits += bool(info["fits"])
             slipped += info["failure"] == SLIPPED
+            released += bool(info["released"])
+            tumble = bool(info["released"]) and info["theta_roll"] > TUMBLE_DEG
+            tumbled += tumble
+            tumbled_in += tumble and bool(info["in_slot"])
         records.append(
             {"row": slot[0], "col": slot[1], "tosses": per_slot, "in_slot": hits}
-            | {"fits": fits, "slipped": slipped}
+            | {"fits": fits, "slipped": slipped, "released": released}
+            | {"tumbled": tumbled, "tumbled_in": tumbled_in}
         )
     env.close()
     return pd.DataFrame(records)

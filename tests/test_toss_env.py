@@ -808,3 +808,8 @@ def test_slot_accuracy_counts_fits_and_slips_within_its_tosses():
     assert (table["fits"] <= table["in_slot"]).all()
     assert (table["in_slot"] + table["slipped"] <= table["tosses"]).all()
     assert table["slipped"].sum() > 0  # some of 60 random swings slip a weak grip
+    assert (table["tumbled_in"] <= table["tumbled"]).all()
+    assert (table["tumbled"] <= table["released"]).all()
+    assert (table["released"] + table["slipped"] <= table["tosses"]).all()
+    assert (table["in_slot"] <= table["released"]).all()
+    assert table["tumbled"].sum() > 0  # random swings send boxes end over end
