@@ -45,6 +45,10 @@ FULL_AT = 6000
 FILL = 0.5
 #: Most boxes beside a slot: the playbook has one entry per slot for 1 to this many
 MOST_BESIDE = 4
+#: The open container's halving (:func:`build_open_book`): more tosses per slot than among
+#: boxes, since there are 20 combinations rather than 82 (``LONG_ROUNDS`` chose tosses that
+#: landed 1-3 points more often than the model's own on an O2 model, ``ROUNDS`` none)
+OPEN_ROUNDS = LONG_ROUNDS
 #: Columns of the playbook log, one row per candidate and combination
 LOG_COLUMNS = ("row", "col", "cpattern", "action", "tosses", "landed", "chosen")
 #: The log's ``action`` of the model's own choice (``model_candidate``)
@@ -117,8 +121,9 @@ def init_worker(model_path: str, env_kwargs: dict[str, Any], ranked: bool = True
     th.set_num_threads(1)
     model = load_toss_model(model_path)
     for net in (model.q_net, model.q_net_target):
-        if getattr(net, "playbook", None) is not None:
-            net.playbook.fill_(-1)  # the candidates are the model's own choices, not a book's
+        for name in ("playbook", "open_book"):  # the candidates are the model's own choices
+            if getattr(net, name, None) is not None:
+                getattr(net, name).fill_(-1)
     _WORKER["model"] = model
     _WORKER["env"] = TossEnv(**env_kwargs)
     _WORKER["ranked"] = ranked
@@ -240,6 +245,30 @@ def choose(job: tuple[tuple[int, int], str, int, tuple, int, int, bool]) -> tupl
     return slot, name, log, bins
 
 
+def _halvings(
+    model_path: str,
+    kwargs: dict[str, Any],
+    ranked: bool,
+    n_jobs: int,
+    jobs: list[tuple],
+    take: Callable[[Any], None],
+) -> None:
+    """Run :func:`choose` on every job in this process or in ``n_jobs`` workers, handing
+    ``take`` the results in the jobs' order."""
+    if n_jobs == 1:
+        init_worker(model_path, kwargs, ranked)
+        try:
+            take(choose(job) for job in jobs)
+        finally:
+            _close()
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(
+            n_jobs, initializer=init_worker, initargs=(model_path, kwargs, ranked)
+        ) as pool:
+            take(pool.imap(choose, jobs))
+
+
 def build_playbook(
     model_path: str,
     env_kwargs: dict[str, Any],
@@ -297,16 +326,59 @@ def build_playbook(
             if on_done is not None:
                 on_done(done, len(jobs))
 
-    if n_jobs == 1:
-        init_worker(model_path, kwargs, ranked)
-        try:
-            take(choose(job) for job in jobs)
-        finally:
-            _close()
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(
-            n_jobs, initializer=init_worker, initargs=(model_path, kwargs, ranked)
-        ) as pool:
-            take(pool.imap(choose, jobs))
+    _halvings(model_path, kwargs, ranked, n_jobs, jobs, take)
+    return book, log
+
+
+def open_scene_kwargs(env_kwargs: dict[str, Any], episode_length: int) -> dict[str, Any]:
+    """``TossEnv`` arguments of the open container's scenes: no box but the tossed one, the
+    eight cells observed (all empty)."""
+    return {
+        **env_kwargs,
+        "fill": 0.0,
+        "neighbours": False,
+        "observe_neighbours": True,
+        "episode_length": episode_length,
+    }
+
+
+def build_open_book(
+    model_path: str,
+    env_kwargs: dict[str, Any],
+    seed: int,
+    n_jobs: int = 1,
+    rounds: Sequence[tuple[int, int]] = OPEN_ROUNDS,
+    candidates: int = CANDIDATES,
+    on_done: Callable[[int, int], None] | None = None,
+    ranked: bool = True,
+) -> tuple[np.ndarray, list[tuple]]:
+    """The open container's entries of a saved model: for each slot with no box in the
+    container, the toss among the model's own (and the model itself, choosing for each
+    grasp) that landed most often by successive halving. (rows * cols, n_branches) 0-based
+    bins, -1 where the model itself was kept, and the log (:data:`LOG_COLUMNS`).
+
+    Arguments as :func:`build_playbook`'s; the slot's C-pattern is its walls alone."""
+    from sb3_toss.patterns import classify_slot
+
+    check_rounds(rounds)
+    if candidates < 1:
+        raise UsageError(f"open book candidates={candidates}: must be at least 1")
+    kwargs = open_scene_kwargs(env_kwargs, episode_length=candidates + 2)
+    empty = np.zeros((ROWS, COLS), dtype=bool)
+    jobs = [
+        ((r, c), classify_slot(empty, r, c).name, seed, tuple(rounds), candidates, 0, True)
+        for r in range(ROWS)
+        for c in range(COLS)
+    ]
+    book = np.full((ROWS * COLS, len(ACTION_NVEC)), -1, dtype=np.int64)
+    log: list[tuple] = []
+
+    def take(results) -> None:
+        for done, (slot, _, rows, bins) in enumerate(results, start=1):
+            book[slot[0] * COLS + slot[1]] = bins
+            log.extend(rows)
+            if on_done is not None:
+                on_done(done, len(jobs))
+
+    _halvings(model_path, kwargs, ranked, n_jobs, jobs, take)
     return book, log

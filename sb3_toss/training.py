@@ -37,7 +37,7 @@ PREVIOUS = {"main": "prior.zip", "crowd": "model.zip"}
 #: What a run writes into its folder (``--overwrite`` removes these and nothing else)
 RUN_FILES = (
     "config.json", "prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "tb",
-    "checkpoint", "eval", "playbook.csv",
+    "checkpoint", "eval", "playbook.csv", "open_book.csv",
 )  # fmt: skip
 
 
@@ -118,6 +118,7 @@ _BOOLS = (
     "playbook_diagonal",
     "playbook_model",
     "playbook_ranked",
+    "playbook_open",
     "train_while_stepping",
 )
 # Replay memory per stored toss (observations twice, action, reward, flags, landing) with
@@ -310,9 +311,10 @@ class TrainConfig:
         shorter one). The model then tosses the playbook's action wherever a box stands
         beside the slot. ``None`` (default): built whenever a crowd stage trains the ranker
     :param playbook_rounds: the playbook's successive halving, ``[[scenes, kept], ...]``
-        ending in one kept (``None``: ``sb3_toss.envs.playbook.ROUNDS``; ``LONG_ROUNDS``,
-        ``[[4, 8], [8, 3], [48, 1]]``, chooses better at about 6,000 more tosses, which do
-        not fit 15 minutes on two cores)
+        ending in one kept, and the open container's (``playbook_open``) (``None``:
+        ``sb3_toss.envs.playbook.ROUNDS`` among boxes, ``OPEN_ROUNDS`` in the open container;
+        ``LONG_ROUNDS``, ``[[4, 8], [8, 3], [48, 1]]``, chooses better among boxes at about
+        6,000 more tosses, which do not fit 15 minutes on two cores)
     :param playbook_lobs: the playbook's candidates hold, besides the model's own, as many
         steep lobs onto the slot (``sb3_toss.envs.ballistic.steep_lobs``): between boxes a box
         that drops steeply slides less into them (Table I's mean +5 to +12 points on three
@@ -328,6 +330,11 @@ class TrainConfig:
         competes as the model acts). Measured, not kept: rebuilt so, the playbooks of the
         report's six models landed no more often among boxes
         (``benchmarks/crowd_playbook.py --variants diagonal-model-critic``)
+    :param playbook_open: with a playbook, after the main stage also keep a toss for each
+        slot of the open container (no box in any of the eight cells around it): the one
+        among the model's own tosses there, and the model itself, that landed most often by
+        successive halving (``sb3_toss.envs.playbook.build_open_book``, 6,800 tosses). Where
+        the model itself was kept, it goes on choosing for each grasp
     :param gradient_steps: gradient steps per toss
     :param train_while_stepping: with ``n_envs > 1``, a step's gradient steps run while the
         simulators compute the next step (BranchingDQN's ``train_while_stepping``: the same
@@ -387,6 +394,7 @@ class TrainConfig:
     playbook_diagonal: bool = True
     playbook_model: bool = True
     playbook_ranked: bool = True
+    playbook_open: bool = True
     gradient_steps: int = 1
     train_while_stepping: bool = True
     checkpoint_every: int = 3000
@@ -746,6 +754,8 @@ def policy_kwargs(config: TrainConfig, obj) -> dict[str, Any]:
                 kwargs["crowd"]["playbook"] = [ROWS, COLS]
                 if config.playbook_diagonal:  # else as saved before the diagonal entries
                     kwargs["crowd"]["diagonal"] = True
+                if config.playbook_open:  # else as saved before the open container's
+                    kwargs["crowd"]["open"] = True
     return kwargs
 
 
@@ -1028,6 +1038,41 @@ def _playbook_stage(
     model.save(run_dir / "model.zip")
 
 
+def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, model) -> None:
+    """The end of the main stage with an open container's book: its entries for the model
+    the main stage saved, put into ``model`` and written into ``model.zip``, the halving's
+    log into ``open_book.csv``. Before the crowd stage, whose time budget then counts it."""
+    import pandas as pd
+    import torch as th
+
+    from sb3_toss.envs.playbook import LOG_COLUMNS, OPEN_ROUNDS, build_open_book
+    from sb3_toss.envs.scene import COLS, ROWS
+
+    kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=ROWS * COLS, desc="open book", unit="slot")
+    try:
+        book, log = build_open_book(
+            str(run_dir / "model.zip"),
+            kwargs,
+            config.seed,
+            config.n_envs,
+            rounds=config.playbook_rounds or OPEN_ROUNDS,
+            on_done=None if bar is None else lambda done, total: bar.update(1),
+            ranked=config.playbook_ranked,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    for net in (model.q_net, model.q_net_target):
+        net.open_book.copy_(th.as_tensor(book))
+    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / "open_book.csv", index=False)
+    model.save(run_dir / "model.zip")
+
+
 def check_new_run(run_dir: str | Path) -> None:
     """Refuse to start a run in a folder that holds one (its log would mix two runs)."""
     held = [name for name in RUN_FILES if (Path(run_dir) / name).exists()]
@@ -1131,6 +1176,9 @@ def train(
             # The crowd stage's model is the run's: acting, it explores no more.
             model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))
+            if stage == "main" and config.playbook and config.playbook_open:
+                # Before the stage counts as finished: a resume builds it again.
+                _open_book_stage(config, run_dir, progress_bar, model)
             if stage == "crowd":
                 tosses = min(int(model.num_timesteps), total)
                 if budget is not None and budget.stopped:

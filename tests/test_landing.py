@@ -633,7 +633,7 @@ def test_crowd_ranker_saves_and_loads_safely_with_identical_actions(tmp_path, va
     loaded = load_toss_model(tmp_path / "crowd.zip")
     assert loaded.q_net.crowd == {
         "k": 8, "net_arch": [32, 32], "cells": [4, 12], "value": value, "touch": touch,
-        "pick": pick, "playbook": None, "diagonal": False,
+        "pick": pick, "playbook": None, "diagonal": False, "open": False,
     }  # fmt: skip
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], acted)
     if touch:  # the touch head's optimizer too, for a run that continues

@@ -12,7 +12,9 @@ from sb3_toss.envs.playbook import (
     LOG_COLUMNS,
     LONG_ROUNDS,
     MODEL,
+    OPEN_ROUNDS,
     ROUNDS,
+    build_open_book,
     build_playbook,
     check_rounds,
     combinations,
@@ -171,6 +173,84 @@ def test_the_model_itself_competes_and_keeps_a_tie(playbook_model, tmp_path):
             np.testing.assert_array_equal(book[row * 5 + col, level], bins)
 
 
+def test_the_open_book_acts_where_no_box_is_around_its_slot(playbook_model, tmp_path):
+    model, env = playbook_model
+    assert model.q_net.crowd["open"] and model.q_net.open_book.shape == (20, 6)
+    entry = np.array([2, 4, 6, 8, 10, 12])
+    with th.no_grad():
+        saved = model.q_net.open_book.clone()
+        model.q_net.open_book[1 * 5 + 2] = th.as_tensor(entry)  # slot (1, 2)
+    try:
+        alone = observation(env, (1, 2), [])
+        far_box = observation(env, (1, 2), [(3, 4)])  # beyond the eight cells: still open
+        np.testing.assert_array_equal(model.predict(alone, deterministic=True)[0], entry)
+        np.testing.assert_array_equal(model.predict(far_box, deterministic=True)[0], entry)
+        # A box at a corner of the slot, another slot, a target between slots: not the entry.
+        off = alone.copy()
+        off[-1] += 0.05
+        others = [observation(env, (1, 2), [(0, 1)]), observation(env, (2, 2), []), off]
+        for obs in others:
+            assert not np.array_equal(model.predict(obs, deterministic=True)[0], entry)
+        # Saved with the weights: a fresh load acts the same.
+        model.save(tmp_path / "m.zip")
+        loaded = load_toss_model(tmp_path / "m.zip")
+        np.testing.assert_array_equal(loaded.q_net.open_book.numpy(), model.q_net.open_book)
+        batch = np.stack([alone, far_box, *others])
+        np.testing.assert_array_equal(
+            loaded.predict(batch, deterministic=True)[0],
+            model.predict(batch, deterministic=True)[0],
+        )
+    finally:
+        with th.no_grad():
+            model.q_net.open_book.copy_(saved)
+    # Without it, as models saved before: no "open" in the spec, no book, the critic's.
+    config = TrainConfig(crowd_playbook=True, seed=3, playbook_open=False)
+    assert "open" not in policy_kwargs(config, O1)["crowd"]
+    plain = build_model(config, env)
+    assert not plain.q_net.crowd["open"] and not hasattr(plain.q_net, "open_book")
+    assert not np.array_equal(plain.predict(alone, deterministic=True)[0], entry)
+    base = policy_kwargs(TrainConfig(crowd_playbook=True), O1)
+    no_book = {k: v for k, v in base["crowd"].items() if k not in ("playbook", "diagonal")}
+    with pytest.raises(UsageError, match="crowd open=True is an entry of the playbook"):
+        BranchingDQN("MlpPolicy", env, policy_kwargs={**base, "crowd": no_book})
+    with pytest.raises(UsageError, match="crowd open=0 must be true or false"):
+        BranchingDQN(
+            "MlpPolicy", env, policy_kwargs={**base, "crowd": {**base["crowd"], "open": 0}}
+        )
+    with pytest.raises(UsageError, match="playbook_open"):
+        TrainConfig(playbook_open="yes")
+
+
+def test_the_open_book_keeps_the_model_unless_a_toss_landed_more_often(playbook_model, tmp_path):
+    model, _ = playbook_model
+    path = str(tmp_path / "model.zip")
+    model.save(path)
+    assert OPEN_ROUNDS == LONG_ROUNDS
+    kwargs = {"object_name": "O1", "arm": "hand"}
+    book, log = build_open_book(path, kwargs, 5, rounds=[(2, 1)], candidates=2)
+    log = pd.DataFrame(log, columns=list(LOG_COLUMNS))
+    # One halving per slot, in its walls' C-pattern alone, the model first in every scene.
+    assert (
+        len(log.groupby(["row", "col"])) == 20
+        and log.groupby(["row", "col"]).cpattern.nunique().eq(1).all()
+    )
+    names = log.groupby(["row", "col"]).cpattern.first()
+    assert names[(1, 2)] == "C1F1M0" and names[(0, 2)] == "C2F2M0" and names[(3, 4)] == "C3F3M0"
+    first = log.groupby(["row", "col"]).head(1)
+    assert (first["action"] == MODEL).all() and (first["tosses"] == 2).all()
+    for (row, col), rows in log.groupby(["row", "col"]):
+        chosen = rows[rows["chosen"]].iloc[0]
+        if chosen["action"] == MODEL:
+            assert (book[row * 5 + col] == -1).all()
+            assert rows["landed"].max() == rows.iloc[0]["landed"]  # kept on a tie
+        else:
+            assert chosen["landed"] > rows.iloc[0]["landed"]
+            bins = np.array(chosen["action"].split(), dtype=int) - model.q_net.action_start.numpy()
+            np.testing.assert_array_equal(book[row * 5 + col], bins)
+    with pytest.raises(UsageError, match="candidates=0"):
+        build_open_book(path, kwargs, 5, candidates=0)
+
+
 def test_playbook_needs_the_crowd_stage():
     with pytest.raises(UsageError, match="crowd_playbook=true"):
         TrainConfig(crowd_playbook=True, crowd_episodes=0)
@@ -250,6 +330,15 @@ def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_
     one, _ = build_playbook(path, kwargs, config.seed, n_jobs=1, rounds=[(1, 1)])
     two, _ = build_playbook(path, kwargs, config.seed, n_jobs=2, rounds=[(1, 1)])
     np.testing.assert_array_equal(one, two)
+    # The open container's entries were built after the main stage, with the same rounds, and
+    # the crowd stage's model kept them.
+    opened = pd.read_csv(tmp_path / "open_book.csv")
+    assert len(opened.groupby(["row", "col"])) == 20 and opened["tosses"].max() == 2
+    for _, row in opened[opened["chosen"] & (opened["action"] != MODEL)].iterrows():
+        bins = np.array(row["action"].split(), dtype=int) - model.q_net.action_start.numpy()
+        np.testing.assert_array_equal(model.q_net.open_book[row["row"] * 5 + row["col"]], bins)
+    for _, row in opened[opened["chosen"] & (opened["action"] == MODEL)].iterrows():
+        assert (model.q_net.open_book[row["row"] * 5 + row["col"]] == -1).all()
 
 
 def test_the_candidates_add_steep_lobs_onto_the_slot(playbook_model, tmp_path):

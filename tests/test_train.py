@@ -533,6 +533,9 @@ def test_a_run_from_before_the_playbook_resumes_without_one(tmp_path):
     data = TrainConfig().to_dict()
     assert resumed(data).playbook  # saved today: null, so built by the crowd stage
     assert resumed(data).playbook_diagonal and resumed(data).playbook_model
+    assert resumed(data).playbook_open
+    del data["playbook_open"]  # saved before the open container's entries
+    assert not resumed(data).playbook_open and resumed(data).playbook_model
     del data["playbook_diagonal"], data["playbook_model"]  # saved before the corner entries
     assert not resumed(data).playbook_diagonal and not resumed(data).playbook_model
     assert resumed(data).playbook

@@ -96,6 +96,7 @@ CROWD_DEFAULTS: dict[str, Any] = {
     "pick": "ranker",
     "playbook": None,
     "diagonal": False,
+    "open": False,
 }
 #: Which of the eight cells (row-major around the target, Toss-v0's ``observe_neighbours``
 #: order) are the target's four sides: a box there is a movable contact of its C-pattern
@@ -160,7 +161,7 @@ def _check_crowd(
             f"crowd cells={cells!r}: need [start, stop] columns inside the {shape} observation, "
             "the target's after them (Toss-v0 with observe_neighbours=True: [4, 12])"
         )
-    for key in ("value", "touch", "diagonal"):
+    for key in ("value", "touch", "diagonal", "open"):
         if not isinstance(spec[key], bool):
             raise UsageError(f"crowd {key}={spec[key]!r} must be true or false")
     if spec["touch"] and cells[1] - cells[0] != 8:
@@ -180,11 +181,13 @@ def _check_crowd(
         if cells[1] - cells[0] != 8:
             raise UsageError(f"crowd playbook needs the eight cells around the target: {cells}")
         book = [int(v) for v in book]
-    elif spec["diagonal"]:
-        raise UsageError("crowd diagonal=True is an entry of the playbook: it needs playbook=...")
+    elif spec["diagonal"] or spec["open"]:
+        key = "diagonal" if spec["diagonal"] else "open"
+        raise UsageError(f"crowd {key}=True is an entry of the playbook: it needs playbook=...")
     return {
         "playbook": book,
         "diagonal": spec["diagonal"],
+        "open": spec["open"],
         "k": int(k),
         "net_arch": [int(v) for v in arch],
         "cells": [int(c) for c in cells],
@@ -581,6 +584,10 @@ class BranchingQNetwork(BasePolicy):
             depth = MAX_SIDES + int(crowd["diagonal"])
             book = th.full((rows * cols, depth, len(nvec)), -1, dtype=th.int64)
             self.register_buffer("playbook", book)
+            if crowd["open"]:
+                # One action per slot for a target with no box in any of its eight cells (the
+                # open container), -1 where the critic's own choice was kept; saved too.
+                self.register_buffer("open_book", th.full((rows * cols, len(nvec)), -1))
 
         # Buffers (not parameters) so they follow .to(device) and are rebuilt on load from nvec.
         self.register_buffer("nvec", th.as_tensor(nvec), persistent=False)
@@ -744,8 +751,22 @@ class BranchingQNetwork(BasePolicy):
         best = th.where(use.unsqueeze(1), chosen, best)
         if self.crowd["playbook"] is None:
             return best
-        entry = self.playbook_entry(obs)
-        return th.where((entry >= 0).all(dim=1, keepdim=True), entry, best)
+        for entry in (self.playbook_entry(obs), self.open_entry(obs)):
+            best = th.where((entry >= 0).all(dim=1, keepdim=True), entry, best)
+        return best
+
+    def _book_slot(self, full: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Each observation's target slot as a row of the playbook (rows * cols) and whether
+        the target is a slot's centre inside the grid: shapes (batch,) and (batch,)."""
+        rows, cols = self.crowd["playbook"]
+        # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
+        where = (full[:, -2:] + 1.0) / 2.0 * full.new_tensor([rows, cols]) - 0.5
+        cell = where.round()
+        centre = ((where - cell).abs() < 1e-3).all(dim=1)
+        r = cell[:, 0].clamp(0, rows - 1).long()
+        c = cell[:, 1].clamp(0, cols - 1).long()
+        inside = (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
+        return r * cols + c, centre & inside
 
     def playbook_entry(self, obs: PyTorchObs) -> th.Tensor:
         """The playbook's action (0-based bins) for each observation's slot and number of
@@ -756,19 +777,26 @@ class BranchingQNetwork(BasePolicy):
         start, stop = self.crowd["cells"]
         sides = (full[:, [start + i for i in SIDE_CELLS]] > 0.5).sum(dim=1)
         diagonal = int(self.crowd["diagonal"])
-        rows, cols = self.crowd["playbook"]
-        # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
-        where = (full[:, -2:] + 1.0) / 2.0 * full.new_tensor([rows, cols]) - 0.5
-        cell = where.round()
-        centre = ((where - cell).abs() < 1e-3).all(dim=1)
-        r = cell[:, 0].clamp(0, rows - 1).long()
-        c = cell[:, 1].clamp(0, cols - 1).long()
-        entry = self.playbook[r * cols + c, (sides - 1 + diagonal).clamp(min=0)]
-        inside = (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
+        slot, valid = self._book_slot(full)
+        entry = self.playbook[slot, (sides - 1 + diagonal).clamp(min=0)]
         boxed = sides > 0
         if diagonal:
             boxed = boxed | (full[:, start:stop] > 0.5).any(dim=1)
-        valid = centre & inside & boxed
+        valid = valid & boxed
+        return th.where(valid.unsqueeze(1), entry, th.full_like(entry, -1))
+
+    def open_entry(self, obs: PyTorchObs) -> th.Tensor:
+        """The open container's entry (``crowd={"open": True}``, 0-based bins) for each
+        observation's slot where none of the eight cells around it holds a box, else -1 (also
+        without ``open``, for a target that is not a slot centre, or where the critic's own
+        choice was kept): shape (batch, n_branches)."""
+        full = super().extract_features(obs, self.features_extractor)
+        if not self.crowd["open"]:
+            return full.new_full((full.shape[0], self.n_branches), -1, dtype=th.int64)
+        start, stop = self.crowd["cells"]
+        slot, valid = self._book_slot(full)
+        entry = self.open_book[slot]
+        valid = valid & ~(full[:, start:stop] > 0.5).any(dim=1)
         return th.where(valid.unsqueeze(1), entry, th.full_like(entry, -1))
 
     def latent(self, obs: PyTorchObs) -> th.Tensor:

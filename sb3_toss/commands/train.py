@@ -178,9 +178,14 @@ def _config(args: argparse.Namespace):
             raise UsageError(f"--resume '{run_dir}': no such run folder")
         config = TrainConfig.load(run_dir / "config.json")
         saved = json.loads((run_dir / "config.json").read_text())
-        # A run from before the playbook, or before its diagonal entries and the model among
-        # its candidates, continues as it was trained: without them.
-        before = {"crowd_playbook": False, "playbook_diagonal": False, "playbook_model": False}
+        # A run from before the playbook, or before its diagonal entries, the model among its
+        # candidates or the open container's entries, continues as it was trained: without them.
+        before = {
+            "crowd_playbook": False,
+            "playbook_diagonal": False,
+            "playbook_model": False,
+            "playbook_open": False,
+        }
         config = replace(config, **{k: v for k, v in before.items() if k not in saved})
         return config, run_dir
     config = TrainConfig.load(args.config) if args.config else TrainConfig()
