@@ -331,15 +331,9 @@ def build_playbook(
 
 
 def open_scene_kwargs(env_kwargs: dict[str, Any], episode_length: int) -> dict[str, Any]:
-    """``TossEnv`` arguments of the open container's scenes: no box but the tossed one, the
-    eight cells observed (all empty)."""
-    return {
-        **env_kwargs,
-        "fill": 0.0,
-        "neighbours": False,
-        "observe_neighbours": True,
-        "episode_length": episode_length,
-    }
+    """``TossEnv`` arguments of the open container's scenes: no box but the tossed one (the
+    eight cells, where the model observes them, all empty)."""
+    return {**env_kwargs, "fill": 0.0, "neighbours": False, "episode_length": episode_length}
 
 
 def build_open_book(
