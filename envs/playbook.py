@@ -49,6 +49,9 @@ MOST_BESIDE = 4
 #: boxes, since there are 20 combinations rather than 82 (``LONG_ROUNDS`` chose tosses that
 #: landed 1-3 points more often than the model's own on an O2 model, ``ROUNDS`` none)
 OPEN_ROUNDS = LONG_ROUNDS
+#: Main-stage tosses from which a run builds the full open book (the protocol's 1000 main
+#: episodes of 30); a shorter main stage builds a proportionally smaller one
+OPEN_FULL_AT = 30000
 #: Columns of the playbook log, one row per candidate and combination
 LOG_COLUMNS = ("row", "col", "cpattern", "action", "tosses", "landed", "chosen")
 #: The log's ``action`` of the model's own choice (``model_candidate``)
@@ -74,13 +77,13 @@ def combinations(
 
 
 def scaled(
-    crowd_tosses: int, rounds: Sequence[tuple[int, int]] = ROUNDS
+    tosses: int, rounds: Sequence[tuple[int, int]] = ROUNDS, full_at: int = FULL_AT
 ) -> tuple[int, tuple[tuple[int, int], ...]]:
-    """(candidates, rounds) for a run whose crowd stage tossed ``crowd_tosses`` times: the
-    full :data:`CANDIDATES` and ``rounds`` from :data:`FULL_AT` on, else each scaled by
-    the share (at least two candidates and one scene a round), so that a short run builds
-    a short playbook."""
-    share = min(1.0, max(0, crowd_tosses) / FULL_AT)
+    """(candidates, rounds) for a run whose stage tossed ``tosses`` times: the full
+    :data:`CANDIDATES` and ``rounds`` from ``full_at`` on (:data:`FULL_AT` for the crowd
+    stage, :data:`OPEN_FULL_AT` for the main stage), else each scaled by the share (at least
+    two candidates and one scene a round), so that a short run builds a short book."""
+    share = min(1.0, max(0, tosses) / full_at)
     rounds = tuple((max(1, round(n * share)), keep) for n, keep in rounds)
     return max(2, round(CANDIDATES * share)), rounds
 
@@ -113,7 +116,7 @@ def init_worker(model_path: str, env_kwargs: dict[str, Any], ranked: bool = True
 
     from sb3_toss.models import load_toss_model
 
-    from .toss_env import TossEnv
+    from .toss_env import TossEnv, observes_neighbours
 
     # One thread per worker: the workers share the cores, and the critic's values (hence
     # the candidates) come out the same in one process as in several.
@@ -125,7 +128,8 @@ def init_worker(model_path: str, env_kwargs: dict[str, Any], ranked: bool = True
             if getattr(net, name, None) is not None:
                 getattr(net, name).fill_(-1)
     _WORKER["model"] = model
-    _WORKER["env"] = TossEnv(**env_kwargs)
+    # The scenes show the model what it observes: the eight cells only to a model that reads them.
+    _WORKER["env"] = TossEnv(**{**env_kwargs, "observe_neighbours": observes_neighbours(model)})
     _WORKER["ranked"] = ranked
 
 

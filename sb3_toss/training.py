@@ -1045,7 +1045,13 @@ def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mod
     import pandas as pd
     import torch as th
 
-    from sb3_toss.envs.playbook import LOG_COLUMNS, OPEN_ROUNDS, build_open_book
+    from sb3_toss.envs.playbook import (
+        LOG_COLUMNS,
+        OPEN_FULL_AT,
+        OPEN_ROUNDS,
+        build_open_book,
+        scaled,
+    )
     from sb3_toss.envs.scene import COLS, ROWS
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
@@ -1054,13 +1060,16 @@ def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mod
         from tqdm.auto import tqdm
 
         bar = tqdm(total=ROWS * COLS, desc="open book", unit="slot")
+    main_tosses = config.episodes * config.episode_length
+    candidates, rounds = scaled(main_tosses, config.playbook_rounds or OPEN_ROUNDS, OPEN_FULL_AT)
     try:
         book, log = build_open_book(
             str(run_dir / "model.zip"),
             kwargs,
             config.seed,
             config.n_envs,
-            rounds=config.playbook_rounds or OPEN_ROUNDS,
+            rounds=rounds,
+            candidates=candidates,
             on_done=None if bar is None else lambda done, total: bar.update(1),
             ranked=config.playbook_ranked,
         )

@@ -12,6 +12,7 @@ from sb3_toss.envs.playbook import (
     LOG_COLUMNS,
     LONG_ROUNDS,
     MODEL,
+    OPEN_FULL_AT,
     OPEN_ROUNDS,
     ROUNDS,
     build_open_book,
@@ -283,6 +284,11 @@ def test_a_shorter_crowd_stage_builds_a_proportionally_smaller_playbook():
     assert scaled(6000, LONG_ROUNDS) == (32, ((4, 8), (8, 3), (48, 1)))
     assert scaled(3000, LONG_ROUNDS) == (16, ((2, 8), (4, 3), (24, 1)))
     assert scaled(120, LONG_ROUNDS) == scaled(120)
+    # The open book scales by the main stage's tosses: full at the protocol's 30,000, and the
+    # README's first command (20 main episodes) at its floor.
+    assert scaled(30_000, OPEN_ROUNDS, OPEN_FULL_AT) == (32, LONG_ROUNDS)
+    assert scaled(15_000, OPEN_ROUNDS, OPEN_FULL_AT) == (16, ((2, 8), (4, 3), (24, 1)))
+    assert scaled(600, OPEN_ROUNDS, OPEN_FULL_AT) == (2, ((1, 8), (1, 3), (1, 1)))
 
 
 def test_playbook_rounds_are_checked_saved_and_need_a_playbook(tmp_path):
