@@ -98,10 +98,13 @@ def main() -> None:
         f"of all tosses: {table['fits'].sum() / n:.1%} in slot and clear of a box at every "
         f"neighbour's centre, {table['slipped'].sum() / n:.1%} slipped in the hand"
     )
-    # Every toss in slot was released, so the calm ones' share follows from the counts.
-    released, tumbled, tumbled_in = (table[c].sum() for c in ("released", "tumbled", "tumbled_in"))
+    # A box can come to rest in its slot without a clean release (it did not travel forward
+    # from the gripper), so the calm ones' share counts the released tosses alone.
+    released, released_in, tumbled, tumbled_in = (
+        table[c].sum() for c in ("released", "released_in", "tumbled", "tumbled_in")
+    )
     if tumbled < released:
-        calm_in = (table["in_slot"].sum() - tumbled_in) / (released - tumbled)
+        calm_in = (released_in - tumbled_in) / (released - tumbled)
         print(
             f"{tumbled / released:.1%} of the released tosses tumbled (rolled over "
             f"{TUMBLE_DEG:.0f} deg before rest) and landed {tumbled_in / max(tumbled, 1):.1%} "

@@ -23,8 +23,8 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     :param seed: seed of the scenes and grasps
     :return: one row per slot: ``row``, ``col``, ``tosses``, ``in_slot``, and how many of
         those tosses also ``fits`` (clear of a box at every neighbour's centre), how many
-        ``slipped`` in the hand before release, how many were ``released``, how many of
-        those ``tumbled`` (rolled
+        ``slipped`` in the hand before release, how many were ``released`` and how many of
+        those landed in slot (``released_in``), how many of the released ``tumbled`` (rolled
         by more than :data:`TUMBLE_DEG` before coming to rest) and how many of those landed
         in slot (``tumbled_in``)
     """
@@ -44,7 +44,7 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
     records = []
     for slot in slots:
         pattern = classify_slot(np.zeros((rows, cols), dtype=bool), *slot).name
-        hits = fits = slipped = released = tumbled = tumbled_in = 0
+        hits = fits = slipped = released = released_in = tumbled = tumbled_in = 0
         for _ in range(per_slot):
             obs, _ = env.reset(options={"slot": slot, "cpattern": pattern})
             action, _ = model.predict(obs, deterministic=True)
@@ -53,12 +53,13 @@ def slot_accuracy(model: Any, env_kwargs: dict[str, Any], per_slot: int, seed: i
             fits += bool(info["fits"])
             slipped += info["failure"] == SLIPPED
             released += bool(info["released"])
+            released_in += bool(info["released"]) and bool(info["in_slot"])
             tumble = bool(info["released"]) and info["theta_roll"] > TUMBLE_DEG
             tumbled += tumble
             tumbled_in += tumble and bool(info["in_slot"])
         records.append(
             {"row": slot[0], "col": slot[1], "tosses": per_slot, "in_slot": hits}
-            | {"fits": fits, "slipped": slipped, "released": released}
+            | {"fits": fits, "slipped": slipped, "released": released, "released_in": released_in}
             | {"tumbled": tumbled, "tumbled_in": tumbled_in}
         )
     env.close()

@@ -811,5 +811,8 @@ def test_slot_accuracy_counts_fits_and_slips_within_its_tosses():
     assert (table["tumbled_in"] <= table["tumbled"]).all()
     assert (table["tumbled"] <= table["released"]).all()
     assert (table["released"] + table["slipped"] <= table["tosses"]).all()
-    assert (table["in_slot"] <= table["released"]).all()
+    # A box can rest in its slot without a clean release (dropped, not tossed forward).
+    assert (table["released_in"] <= table["in_slot"]).all()
+    assert (table["released_in"] <= table["released"]).all()
+    assert (table["tumbled_in"] <= table["released_in"]).all()
     assert table["tumbled"].sum() > 0  # random swings send boxes end over end
