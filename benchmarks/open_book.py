@@ -9,12 +9,14 @@ fresh grasps), then both the model alone and the model with the book toss ``--pe
 times at each of the 20 slots with the same grasps (``slot_accuracy``, grasp seed 1000 +
 seed). The book acts through a wrapper that tosses a slot's entry wherever the target is
 that slot's centre, so any target-conditioned model can be measured, one trained without a
-crowd stage too; a model that has a book of its own is measured without it.
+crowd stage too; a model that has a book of its own is measured without it, or, with
+``--own``, with its own book against none (nothing built; ``--seeds`` then seed the grasps).
 
 Usage::
 
     python benchmarks/open_book.py runs/O2-seed0/model.zip --seeds 0 1 2
     python benchmarks/open_book.py runs/O1-seed0/model.zip --rounds 2:8 8:3 16:1
+    python benchmarks/open_book.py runs/O2-seed0/model.zip --own --seeds 0 1 2
 """
 
 import argparse
@@ -79,6 +81,7 @@ def main() -> None:
     parser.add_argument("--candidates", type=int, default=CANDIDATES)
     parser.add_argument("--per-slot", type=int, default=30, help="scored tosses per slot")
     parser.add_argument("--n-jobs", type=int, default=1, help="worker processes of the build")
+    parser.add_argument("--own", action="store_true", help="the model's own book, none built")
     args = parser.parse_args()
     rounds = tuple(args.rounds) if args.rounds else OPEN_ROUNDS
     try:
@@ -96,6 +99,8 @@ def main() -> None:
         if model.observation_space.shape[0] < 6:
             parser.error(f"{path}: a paper-state model has one slot, no container to book")
         own = getattr(model.q_net, "open_book", None)
+        if args.own and own is None:
+            parser.error(f"{path}: --own needs a model with an open book (trained with one)")
         env_kwargs: dict = {"arm": "hand"}
         config = path.parent / "config.json"
         if config.is_file():
@@ -106,6 +111,7 @@ def main() -> None:
         env_kwargs["observe_neighbours"] = observes_neighbours(model)
         with tempfile.TemporaryDirectory() as tmp:
             bare = path
+            saved_book = None if own is None else own.numpy().copy()
             if own is not None:  # measured without its own book, built from the critic
                 for net in (model.q_net, model.q_net_target):
                     net.open_book.fill_(-1)
@@ -113,15 +119,19 @@ def main() -> None:
                 model.save(bare)
             for seed in args.seeds:
                 t0 = time.perf_counter()
-                book, _ = build_open_book(
-                    str(bare), env_kwargs, seed, args.n_jobs, rounds, args.candidates
-                )
+                if args.own:
+                    book = saved_book
+                else:
+                    book, _ = build_open_book(
+                        str(bare), env_kwargs, seed, args.n_jobs, rounds, args.candidates
+                    )
                 build_s = time.perf_counter() - t0
                 alone = rate(slot_accuracy(model, env_kwargs, args.per_slot, 1000 + seed))
                 booked = rate(
                     slot_accuracy(WithBook(model, book), env_kwargs, args.per_slot, 1000 + seed)
                 )
-                record = {"model": str(path), "seed": seed, "rounds": [list(r) for r in rounds]}
+                record = {"model": str(path), "seed": seed, "book": "own" if args.own else "built"}
+                record |= {"rounds": None if args.own else [list(r) for r in rounds]}
                 record |= {"model_alone": round(alone[0], 3), "with_book": round(booked[0], 3)}
                 record |= {"entries": int((book >= 0).all(axis=1).sum()), "build_s": round(build_s)}
                 record |= {"rows_alone": alone[1], "rows_book": booked[1]}
