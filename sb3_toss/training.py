@@ -996,17 +996,11 @@ def _playbook_stage(
     saved (its ranker's choices are the candidates, or without ``playbook_ranked`` the
     critic's), sized for the stage's ``crowd_tosses``,
     put into ``model`` and written into ``model.zip``, its log into ``playbook.csv``."""
-    import pandas as pd
-
-    from sb3_toss.envs.playbook import LOG_COLUMNS, ROUNDS, build_playbook, combinations, scaled
+    from sb3_toss.envs.playbook import ROUNDS, build_playbook, combinations, scaled
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
-    bar = None
-    if progress_bar:
-        from tqdm.auto import tqdm
-
-        total = len(combinations(diagonal=config.playbook_diagonal))
-        bar = tqdm(total=total, desc="playbook", unit="slot")
+    total = len(combinations(diagonal=config.playbook_diagonal))
+    bar = _slot_bar(progress_bar, total, "playbook")
 
     def on_done(done: int, total: int) -> None:
         if bar is not None:
@@ -1030,11 +1024,29 @@ def _playbook_stage(
     finally:
         if bar is not None:
             bar.close()
+    _store_book(model, run_dir, "playbook", book, log)
+
+
+def _slot_bar(progress_bar: bool, total: int, desc: str):
+    """A progress bar over a book's ``total`` slots or combinations, or ``None``."""
+    if not progress_bar:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="slot")
+
+
+def _store_book(model, run_dir: Path, name: str, book, log: list[tuple]) -> None:
+    """Put ``book`` into both networks' buffer ``name``, its halving's log into
+    ``<name>.csv`` and the model into ``model.zip``."""
+    import pandas as pd
     import torch as th
 
+    from sb3_toss.envs.playbook import LOG_COLUMNS
+
     for net in (model.q_net, model.q_net_target):
-        net.playbook.copy_(th.as_tensor(book))
-    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / "playbook.csv", index=False)
+        getattr(net, name).copy_(th.as_tensor(book))
+    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / f"{name}.csv", index=False)
     model.save(run_dir / "model.zip")
 
 
@@ -1042,24 +1054,11 @@ def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mod
     """The end of the main stage with an open container's book: its entries for the model
     the main stage saved, put into ``model`` and written into ``model.zip``, the halving's
     log into ``open_book.csv``. Before the crowd stage, whose time budget then counts it."""
-    import pandas as pd
-    import torch as th
-
-    from sb3_toss.envs.playbook import (
-        LOG_COLUMNS,
-        OPEN_FULL_AT,
-        OPEN_ROUNDS,
-        build_open_book,
-        scaled,
-    )
+    from sb3_toss.envs.playbook import OPEN_FULL_AT, OPEN_ROUNDS, build_open_book, scaled
     from sb3_toss.envs.scene import COLS, ROWS
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
-    bar = None
-    if progress_bar:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=ROWS * COLS, desc="open book", unit="slot")
+    bar = _slot_bar(progress_bar, ROWS * COLS, "open book")
     main_tosses = config.episodes * config.episode_length
     candidates, rounds = scaled(main_tosses, config.playbook_rounds or OPEN_ROUNDS, OPEN_FULL_AT)
     try:
@@ -1076,10 +1075,7 @@ def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mod
     finally:
         if bar is not None:
             bar.close()
-    for net in (model.q_net, model.q_net_target):
-        net.open_book.copy_(th.as_tensor(book))
-    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / "open_book.csv", index=False)
-    model.save(run_dir / "model.zip")
+    _store_book(model, run_dir, "open_book", book, log)
 
 
 def check_new_run(run_dir: str | Path) -> None:
