@@ -998,56 +998,22 @@ def _playbook_stage(
     put into ``model`` and written into ``model.zip``, its log into ``playbook.csv``."""
     from sb3_toss.envs.playbook import ROUNDS, build_playbook, combinations, scaled
 
-    kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
-    total = len(combinations(diagonal=config.playbook_diagonal))
-    bar = _slot_bar(progress_bar, total, "playbook")
-
-    def on_done(done: int, total: int) -> None:
-        if bar is not None:
-            bar.update(1)
-
-    try:
-        candidates, rounds = scaled(crowd_tosses, config.playbook_rounds or ROUNDS)
-        book, log = build_playbook(
-            str(run_dir / "model.zip"),
-            kwargs,
-            config.seed,
-            config.n_envs,
-            rounds=rounds,
-            candidates=candidates,
-            on_done=on_done,
-            lobs=candidates if config.playbook_lobs else 0,
-            diagonal=config.playbook_diagonal,
-            model_candidate=config.playbook_model,
-            ranked=config.playbook_ranked,
-        )
-    finally:
-        if bar is not None:
-            bar.close()
-    _store_book(model, run_dir, "playbook", book, log)
-
-
-def _slot_bar(progress_bar: bool, total: int, desc: str):
-    """A progress bar over a book's ``total`` slots or combinations, or ``None``."""
-    if not progress_bar:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, unit="slot")
-
-
-def _store_book(model, run_dir: Path, name: str, book, log: list[tuple]) -> None:
-    """Put ``book`` into both networks' buffer ``name``, its halving's log into
-    ``<name>.csv`` and the model into ``model.zip``."""
-    import pandas as pd
-    import torch as th
-
-    from sb3_toss.envs.playbook import LOG_COLUMNS
-
-    for net in (model.q_net, model.q_net_target):
-        getattr(net, name).copy_(th.as_tensor(book))
-    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / f"{name}.csv", index=False)
-    model.save(run_dir / "model.zip")
+    candidates, rounds = scaled(crowd_tosses, config.playbook_rounds or ROUNDS)
+    _book_stage(
+        config,
+        run_dir,
+        progress_bar,
+        model,
+        "playbook",
+        len(combinations(diagonal=config.playbook_diagonal)),
+        build_playbook,
+        rounds=rounds,
+        candidates=candidates,
+        lobs=candidates if config.playbook_lobs else 0,
+        diagonal=config.playbook_diagonal,
+        model_candidate=config.playbook_model,
+        ranked=config.playbook_ranked,
+    )
 
 
 def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, model) -> None:
@@ -1057,25 +1023,62 @@ def _open_book_stage(config: TrainConfig, run_dir: Path, progress_bar: bool, mod
     from sb3_toss.envs.playbook import OPEN_FULL_AT, OPEN_ROUNDS, build_open_book, scaled
     from sb3_toss.envs.scene import COLS, ROWS
 
-    kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
-    bar = _slot_bar(progress_bar, ROWS * COLS, "open book")
     main_tosses = config.episodes * config.episode_length
     candidates, rounds = scaled(main_tosses, config.playbook_rounds or OPEN_ROUNDS, OPEN_FULL_AT)
+    _book_stage(
+        config,
+        run_dir,
+        progress_bar,
+        model,
+        "open_book",
+        ROWS * COLS,
+        build_open_book,
+        rounds=rounds,
+        candidates=candidates,
+        ranked=config.playbook_ranked,
+    )
+
+
+def _book_stage(
+    config: TrainConfig,
+    run_dir: Path,
+    progress_bar: bool,
+    model,
+    name: str,
+    n_slots: int,
+    build,
+    **build_kwargs,
+) -> None:
+    """Build a book with ``build`` from the ``model.zip`` in ``run_dir``, in the main stage's
+    scene, under a progress bar over its ``n_slots``; then put it into both networks'
+    buffer ``name``, its halving's log into ``<name>.csv`` and the model into ``model.zip``."""
+    import pandas as pd
+    import torch as th
+
+    from sb3_toss.envs.playbook import LOG_COLUMNS
+
+    kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_slots, desc=name.replace("_", " "), unit="slot")
     try:
-        book, log = build_open_book(
+        book, log = build(
             str(run_dir / "model.zip"),
             kwargs,
             config.seed,
             config.n_envs,
-            rounds=rounds,
-            candidates=candidates,
             on_done=None if bar is None else lambda done, total: bar.update(1),
-            ranked=config.playbook_ranked,
+            **build_kwargs,
         )
     finally:
         if bar is not None:
             bar.close()
-    _store_book(model, run_dir, "open_book", book, log)
+    for net in (model.q_net, model.q_net_target):
+        getattr(net, name).copy_(th.as_tensor(book))
+    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / f"{name}.csv", index=False)
+    model.save(run_dir / "model.zip")
 
 
 def check_new_run(run_dir: str | Path) -> None:
