@@ -29,6 +29,7 @@ import numpy as np
 import torch as th
 
 from sb3_toss.accuracy import slot_accuracy
+from sb3_toss.bdqn.policies import book_slot
 from sb3_toss.envs.playbook import CANDIDATES, OPEN_ROUNDS, build_open_book, check_rounds
 from sb3_toss.envs.scene import COLS, ROWS
 from sb3_toss.envs.toss_env import observes_neighbours
@@ -49,14 +50,10 @@ class WithBook:
         actions, state = self.model.predict(obs, deterministic=deterministic, **kwargs)
         batch = obs.ndim > 1
         obs, actions = np.atleast_2d(obs), np.atleast_2d(actions).copy()
-        # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
-        where = (obs[:, -2:] + 1.0) / 2.0 * np.array([ROWS, COLS]) - 0.5
-        cell = np.rint(where).astype(int)
-        for i, (r, c) in enumerate(cell):
-            if np.abs(where[i] - cell[i]).max() < 1e-3 and 0 <= r < ROWS and 0 <= c < COLS:
-                entry = self.book[r * COLS + c]
-                if (entry >= 0).all():
-                    actions[i] = entry + self.start
+        slot, centre = (t.numpy() for t in book_slot(th.as_tensor(obs), ROWS, COLS))
+        entry = self.book[slot]
+        use = centre & (entry >= 0).all(axis=1)
+        actions[use] = entry[use] + self.start
         return (actions if batch else actions[0]), state
 
 

@@ -129,6 +129,19 @@ def touch_targets(hits: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     return reached, ~th.isnan(hits)
 
 
+def book_slot(obs: th.Tensor, rows: int, cols: int) -> tuple[th.Tensor, th.Tensor]:
+    """Each observation's target slot as a row of a book (``rows * cols``, row-major) and
+    whether the target is a slot's centre inside the grid: shapes (batch,) and (batch,)."""
+    # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
+    where = (obs[:, -2:] + 1.0) / 2.0 * obs.new_tensor([rows, cols]) - 0.5
+    cell = where.round()
+    centre = ((where - cell).abs() < 1e-3).all(dim=1)
+    r = cell[:, 0].clamp(0, rows - 1).long()
+    c = cell[:, 1].clamp(0, cols - 1).long()
+    inside = (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
+    return r * cols + c, centre & inside
+
+
 def _check_crowd(
     crowd: Any, landing: Any, observation_space: spaces.Space
 ) -> dict[str, Any] | None:
@@ -756,17 +769,8 @@ class BranchingQNetwork(BasePolicy):
         return best
 
     def _book_slot(self, full: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Each observation's target slot as a row of the playbook (rows * cols) and whether
-        the target is a slot's centre inside the grid: shapes (batch,) and (batch,)."""
-        rows, cols = self.crowd["playbook"]
-        # The target (last two values) is a slot's centre scaled to [-1, 1] over the grid.
-        where = (full[:, -2:] + 1.0) / 2.0 * full.new_tensor([rows, cols]) - 0.5
-        cell = where.round()
-        centre = ((where - cell).abs() < 1e-3).all(dim=1)
-        r = cell[:, 0].clamp(0, rows - 1).long()
-        c = cell[:, 1].clamp(0, cols - 1).long()
-        inside = (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
-        return r * cols + c, centre & inside
+        """:func:`book_slot` over the playbook's grid."""
+        return book_slot(full, *self.crowd["playbook"])
 
     def playbook_entry(self, obs: PyTorchObs) -> th.Tensor:
         """The playbook's action (0-based bins) for each observation's slot and number of
