@@ -92,7 +92,10 @@ def main() -> None:
             parser.error(f"{path}: no such model file")
     th.set_num_threads(1)
     for path in args.models:
-        model = load_toss_model(path)
+        try:
+            model = load_toss_model(path)
+        except UsageError as exc:
+            parser.error(str(exc))
         if model.observation_space.shape[0] < 6:
             parser.error(f"{path}: a paper-state model has one slot, no container to book")
         own = getattr(model.q_net, "open_book", None)
