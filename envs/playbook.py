@@ -88,6 +88,26 @@ def scaled(
     return max(2, round(CANDIDATES * share)), rounds
 
 
+def most_tosses(
+    crowd_tosses: int,
+    rounds: Sequence[tuple[int, int]] = ROUNDS,
+    lobs: bool = True,
+    diagonal: bool = True,
+    model_candidate: bool = True,
+) -> int:
+    """The most tosses the playbook built after ``crowd_tosses`` crowd tosses can make (the
+    time budget's estimate): every combination's candidates distinct, the model's as many
+    lobs with ``lobs``, the model itself with ``model_candidate``, through the halving of
+    ``rounds`` scaled as :func:`scaled` does."""
+    n_candidates, rounds = scaled(crowd_tosses, rounds)
+    alive = n_candidates * (2 if lobs else 1) + int(model_candidate)
+    per_combination = 0
+    for n_scenes, keep in rounds:
+        per_combination += alive * n_scenes
+        alive = min(alive, keep)
+    return per_combination * len(combinations(diagonal=diagonal))
+
+
 def check_rounds(rounds: Sequence[tuple[int, int]]) -> None:
     """Refuse rounds that toss nothing or keep no candidate."""
     if not rounds or any(n < 1 or keep < 1 for n, keep in rounds) or rounds[-1][1] != 1:

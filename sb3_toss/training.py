@@ -37,8 +37,11 @@ PREVIOUS = {"main": "prior.zip", "crowd": "model.zip"}
 #: What a run writes into its folder (``--overwrite`` removes these and nothing else)
 RUN_FILES = (
     "config.json", "prior.zip", "model.zip", "rewards.csv", "reward_curve.png", "tb",
-    "checkpoint", "eval", "playbook.csv", "open_book.csv",
+    "checkpoint", "eval", "playbook.csv", "open_book.csv", "timings.csv",
 )  # fmt: skip
+#: ``timings.csv``'s columns: one row per part of a run as it ends (a stage, or a book after
+#: its stage), its wall seconds and its tosses (a resumed part counts from its resume)
+TIMING_COLUMNS = ("part", "seconds", "tosses")
 
 
 #: The paper's learner (branching heads, gamma 0.8, no relabelling, eq. 1's exploration with
@@ -67,15 +70,14 @@ CROWD_SHARE = 0.2
 CROWD_FILL = 0.5
 #: ``TrainConfig.time_budget``'s default: 15 minutes of wall time per run
 TIME_BUDGET = 900.0
-#: The crowd playbook's wall time per second of the crowd stage before it, an upper bound
-#: (the time budget's estimate): it took 0.75-1.35 times its stage's in seven runs of
-#: ``sb3-toss reproduce`` on the three objects, with full and with shortened crowd stages,
-#: for its 62 slot and pattern combinations (:func:`playbook_time_share`)
-PLAYBOOK_TIME_SHARE = 1.4
-#: How much longer the playbook with the diagonal entries and the model among the candidates
-#: (82 combinations) takes to build than the one it was measured for: 1.19 and 1.44 times on
-#: O1's and O2's models (``benchmarks/crowd_playbook.py --variants playbook diagonal-model``)
-DIAGONAL_TIME_GROWTH = 1.45
+#: The crowd playbook's wall time per toss as a share of the crowd stage's per toss before
+#: it, an upper bound (the time budget's estimate, :func:`playbook_seconds`): against the
+#: most tosses the playbook could make (:func:`~sb3_toss.envs.playbook.most_tosses`) it took
+#: 0.37-0.45 of the stage's time per toss in four runs of O1 and O3 on the defaults, with
+#: full and shortened crowd stages (``benchmarks/playbook_time.py``); the 0.6 kept also
+#: covers the earlier rule's ceiling of 2.03 seconds per crowd second, which the slowest
+#: runs reached at 1.45-1.60 (0.52-0.66 per toss)
+PLAYBOOK_TOSS_SHARE = 0.6
 #: Seconds the time budget keeps for what follows the crowd stage whatever its length: the
 #: playbook's worker processes starting and loading the model, the last saves, the reward
 #: curve's plot
@@ -935,30 +937,38 @@ def _callbacks(
 
 
 def crowd_must_stop(
-    elapsed: float,
-    crowd_elapsed: float,
-    step_time: float,
-    budget: float,
-    share: float = PLAYBOOK_TIME_SHARE,
-    reserve: float = END_RESERVE,
+    elapsed: float, step_time: float, playbook: float, budget: float, reserve: float = END_RESERVE
 ) -> bool:
     """Whether the crowd stage ends now under a time budget: after one more step of
     ``step_time`` seconds the run would have taken ``elapsed + step_time``, and the playbook
-    built for the stage's tosses, ``share`` of the stage's time (``crowd_elapsed +
-    step_time``), and the ``reserve`` after it would end the run after ``budget`` seconds."""
-    return elapsed + step_time + share * (crowd_elapsed + step_time) + reserve > budget
+    built for the stage's tosses then (``playbook`` seconds, :func:`playbook_seconds`) and
+    the ``reserve`` after it would end the run after ``budget`` seconds."""
+    return elapsed + step_time + playbook + reserve > budget
 
 
-def playbook_time_share(config: TrainConfig) -> float:
-    """:data:`PLAYBOOK_TIME_SHARE` for the run's playbook, :data:`DIAGONAL_TIME_GROWTH` times
-    it with ``playbook_diagonal``."""
-    return PLAYBOOK_TIME_SHARE * (DIAGONAL_TIME_GROWTH if config.playbook_diagonal else 1.0)
+def playbook_seconds(
+    config: TrainConfig, crowd_tosses: int, toss_time: float, share: float = PLAYBOOK_TOSS_SHARE
+) -> float:
+    """The time budget's estimate of the playbook's seconds after ``crowd_tosses`` crowd
+    tosses of ``toss_time`` seconds each (the stage's pace so far): ``share`` of that pace
+    for each toss the playbook can make at most. Per toss rather than per second of the
+    stage, since the playbook's rounds grow in steps with the stage's length."""
+    from sb3_toss.envs.playbook import ROUNDS, most_tosses
+
+    tosses = most_tosses(
+        crowd_tosses,
+        config.playbook_rounds or ROUNDS,
+        lobs=config.playbook_lobs,
+        diagonal=config.playbook_diagonal,
+        model_candidate=config.playbook_model,
+    )
+    return share * tosses * toss_time
 
 
-def _crowd_budget(started: float, budget: float, share: float):
-    """A callback that ends the crowd stage where :func:`crowd_must_stop` says so (then its
-    ``stopped`` is true), ``started`` being the run's ``time.perf_counter()`` at its start,
-    ``share`` the playbook's time per second of the stage."""
+def _crowd_budget(config: TrainConfig, started: float, budget: float, total: int):
+    """A callback that ends the crowd stage of ``total`` tosses where :func:`crowd_must_stop`
+    says so (then its ``stopped`` is true), ``started`` being the run's
+    ``time.perf_counter()`` at its start."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _CrowdBudget(BaseCallback):
@@ -969,8 +979,14 @@ def _crowd_budget(started: float, budget: float, share: float):
 
         def _on_step(self) -> bool:
             now = time.perf_counter()
-            crowd = now - self._start  # SB3 counts the steps: n_calls
-            if crowd_must_stop(now - started, crowd, crowd / self.n_calls, budget, share):
+            crowd = now - self._start
+            n_envs = self.training_env.num_envs
+            step = crowd / self.n_calls  # SB3 counts this callback's steps: n_calls
+            # The stage's tosses after one more step, those before a resume included.
+            after = min(total, self.num_timesteps + n_envs)
+            pace = step / n_envs
+            playbook = playbook_seconds(config, after, pace) if config.playbook else 0.0
+            if crowd_must_stop(now - started, step, playbook, budget):
                 self.stopped = True
                 return False
             return True
@@ -1058,6 +1074,7 @@ def _book_stage(
     from sb3_toss.envs.playbook import LOG_COLUMNS
 
     kwargs = {k: v for k, v in env_kwargs(config, "main").items() if k != "reward_config"}
+    start = time.perf_counter()
     bar = None
     if progress_bar:
         from tqdm.auto import tqdm
@@ -1077,8 +1094,20 @@ def _book_stage(
             bar.close()
     for net in (model.q_net, model.q_net_target):
         getattr(net, name).copy_(th.as_tensor(book))
-    pd.DataFrame(log, columns=list(LOG_COLUMNS)).to_csv(run_dir / f"{name}.csv", index=False)
+    frame = pd.DataFrame(log, columns=list(LOG_COLUMNS))
+    frame.to_csv(run_dir / f"{name}.csv", index=False)
     model.save(run_dir / "model.zip")
+    log_time(run_dir, name, time.perf_counter() - start, int(frame["tosses"].sum()))
+
+
+def log_time(run_dir: Path, part: str, seconds: float, tosses: int) -> None:
+    """Append a part of the run to its ``timings.csv`` (:data:`TIMING_COLUMNS`)."""
+    path = Path(run_dir) / "timings.csv"
+    new = not path.exists()
+    with path.open("a") as f:
+        if new:
+            f.write(",".join(TIMING_COLUMNS) + "\n")
+        f.write(f"{part},{seconds:.2f},{tosses}\n")
 
 
 def check_new_run(run_dir: str | Path) -> None:
@@ -1165,10 +1194,10 @@ def train(
             extra = list(callback_factory(stage) or []) if callback_factory else []
             budget = None
             if stage == "crowd" and config.time_budget is not None:
-                share = playbook_time_share(config)
-                budget = _crowd_budget(started, config.time_budget, share)
+                budget = _crowd_budget(config, started, config.time_budget, total)
                 extra.append(budget)
             callbacks, reward_log = _callbacks(config, run_dir, stage, checkpointer, extra)
+            learn_start = time.perf_counter()
             try:
                 model.learn(
                     total_timesteps=max(0, total - done),
@@ -1181,6 +1210,7 @@ def train(
                 # Ctrl-C or a crash: keep what the run had, then let the caller report it.
                 checkpointer.save(model, stage, reward_log)
                 raise
+            log_time(run_dir, stage, time.perf_counter() - learn_start, model.num_timesteps - done)
             # The crowd stage's model is the run's: acting, it explores no more.
             model.crowd_training = False
             model.save(run_dir / ("prior.zip" if stage == "prior" else "model.zip"))

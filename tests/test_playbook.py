@@ -19,6 +19,7 @@ from sb3_toss.envs.playbook import (
     build_playbook,
     check_rounds,
     combinations,
+    most_tosses,
     scaled,
 )
 from sb3_toss.envs.toss_env import TossEnv, draw_grasp, make_observation
@@ -27,10 +28,8 @@ from sb3_toss.models import load_toss_model
 from sb3_toss.objects import get_object
 from sb3_toss.patterns import parse_cpattern
 from sb3_toss.training import (
-    PLAYBOOK_TIME_SHARE,
     TrainConfig,
     build_model,
-    playbook_time_share,
     policy_kwargs,
     train,
 )
@@ -56,9 +55,24 @@ def test_the_diagonal_entries_add_each_slots_pattern_of_walls_alone():
     assert len(alone) == 20
     assert alone[(1, 2)] == "C1F1M0" and alone[(0, 2)] == "C2F2M0" and alone[(3, 4)] == "C3F3M0"
     assert [c for c in combos if c[1].n_movable] == combinations()
-    # The time budget's playbook share grows by the build's measured growth.
-    assert playbook_time_share(TrainConfig()) == pytest.approx(1.4 * 1.45)
-    assert playbook_time_share(TrainConfig(playbook_diagonal=False)) == PLAYBOOK_TIME_SHARE
+
+
+def test_the_most_tosses_a_playbook_can_make_by_hand():
+    # 32 candidates, 32 lobs and the model: 65 x 2 scenes, then 8 x 8, then 3 x 16 = 242 per
+    # combination, 82 combinations with the diagonal entries.
+    assert most_tosses(6000) == 242 * 82 == 19844
+    assert most_tosses(60000) == most_tosses(6000)
+    # 3,490 crowd tosses: share 0.5817, 19 candidates (39 with the lobs and the model), rounds
+    # of 1, 5 and 9 scenes: 39 + 8 x 5 + 3 x 9 = 106 per combination.
+    assert most_tosses(3490) == 106 * 82 == 8692
+    # The model's 32 alone, 62 combinations: 32 x 2 + 8 x 8 + 3 x 16 = 176.
+    plain = most_tosses(6000, lobs=False, diagonal=False, model_candidate=False)
+    assert plain == 176 * 62
+    # Fewer candidates than a round keeps: all of them go on.
+    assert most_tosses(6000, ((2, 8), (1, 1)), lobs=False, model_candidate=False) == (
+        (32 * 2 + 8) * 82
+    )
+    assert most_tosses(100) == (5 + 5 + 3) * 82  # 2 candidates, 1 scene a round
 
 
 @pytest.fixture(scope="module")
@@ -330,6 +344,11 @@ def test_training_builds_the_playbook_and_it_does_not_depend_on_the_workers(tmp_
     # The halving kept the candidate that landed most often in the last round it was in, in
     # the run's two rounds of one scene each: two tosses for the winner, one or two for others.
     assert (chosen["tosses"] == 2).all() and log["tosses"].max() == 2
+    # Its tosses are timed, and no more than the time budget reckons with.
+    timings = pd.read_csv(tmp_path / "timings.csv").set_index("part")
+    assert timings.index.tolist() == ["prior", "main", "open_book", "crowd", "playbook"]
+    assert timings.loc["playbook", "tosses"] == log["tosses"].sum()
+    assert log["tosses"].sum() <= most_tosses(10, ((1, 2), (1, 1)))
     # One worker builds what two build (a short halving, to keep the test short).
     kwargs = {"object_name": "O1", "arm": "hand"}
     path = str(tmp_path / "model.zip")

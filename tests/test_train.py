@@ -368,20 +368,26 @@ def test_interrupted_crowd_stage_resumes_from_its_checkpoint(tmp_path):
 
 
 def test_the_time_budget_rule_at_its_breakpoints():
-    from sb3_toss.training import END_RESERVE, PLAYBOOK_TIME_SHARE, crowd_must_stop
+    from sb3_toss.training import (
+        END_RESERVE,
+        PLAYBOOK_TOSS_SHARE,
+        crowd_must_stop,
+        playbook_seconds,
+    )
 
-    assert (PLAYBOOK_TIME_SHARE, END_RESERVE) == (1.4, 15.0)
-    # 600 s in, 100 s of crowd stage, 0.06 s a step: 600.06 + 1.4 * 100.06 + 15 = 755.144 s.
-    assert not crowd_must_stop(600.0, 100.0, 0.06, 900.0)
-    assert not crowd_must_stop(600.0, 100.0, 0.06, 755.144 + 1e-9)
-    assert crowd_must_stop(600.0, 100.0, 0.06, 755.144 - 1e-9)
-    # 800 s in: the playbook of a 60 s stage and the reserve would end the run at 899.144 s,
-    # of a 61 s stage at 900.544 s.
-    assert not crowd_must_stop(800.0, 60.0, 0.06, 900.0)
-    assert crowd_must_stop(800.0, 61.0, 0.06, 900.0)
-    # A playbook costing the stage's own time and no reserve: 800.06 + 80.06 = 880.12 s.
-    assert not crowd_must_stop(800.0, 80.0, 0.06, 900.0, share=1.0, reserve=0.0)
-    assert crowd_must_stop(800.0, 80.0, 0.06, 880.0, share=1.0, reserve=0.0)
+    assert (PLAYBOOK_TOSS_SHARE, END_RESERVE) == (0.6, 15.0)
+    # 600 s in, 0.06 s a step, a 140 s playbook: 600.06 + 140 + 15 = 755.06 s.
+    assert not crowd_must_stop(600.0, 0.06, 140.0, 900.0)
+    assert not crowd_must_stop(600.0, 0.06, 140.0, 755.06 + 1e-9)
+    assert crowd_must_stop(600.0, 0.06, 140.0, 755.06 - 1e-9)
+    # No reserve: 800.06 + 80 = 880.06 s.
+    assert not crowd_must_stop(800.0, 0.06, 80.0, 900.0, reserve=0.0)
+    assert crowd_must_stop(800.0, 0.06, 80.0, 880.0, reserve=0.0)
+    # The whole playbook's at most 19,844 tosses at 0.6 of a 25 ms crowd toss each.
+    assert playbook_seconds(TrainConfig(), 6000, 0.025) == pytest.approx(0.6 * 19844 * 0.025)
+    # After 3,490 crowd tosses at most 8,692, at 40 ms a crowd toss.
+    assert playbook_seconds(TrainConfig(), 3490, 0.04) == pytest.approx(0.6 * 8692 * 0.04)
+    assert playbook_seconds(TrainConfig(), 3490, 0.04, share=1.0) == pytest.approx(347.68)
 
 
 def test_a_time_budget_ends_the_crowd_stage_early_and_the_run_finishes(tmp_path, capsys):
@@ -393,6 +399,9 @@ def test_a_time_budget_ends_the_crowd_stage_early_and_the_run_finishes(tmp_path,
     log = pd.read_csv(tmp_path / "short" / "rewards.csv")
     assert (log["stage"] == "main").sum() == 20 and (log["stage"] == "crowd").sum() == 1
     assert model.num_timesteps == 1
+    timings = pd.read_csv(tmp_path / "short" / "timings.csv")
+    assert timings["part"].tolist() == ["main", "crowd"] and timings["tosses"].tolist() == [20, 1]
+    assert (timings["seconds"] > 0).all()
     assert "time budget 0.001 s: the crowd stage stopped after 1 of its 10 tosses" in (
         capsys.readouterr().err
     )
