@@ -73,11 +73,9 @@ TIME_BUDGET = 900.0
 #: The crowd playbook's wall time per toss as a share of the crowd stage's per toss before
 #: it, an upper bound (the time budget's estimate, :func:`playbook_seconds`): against the
 #: most tosses the playbook could make (:func:`~sb3_toss.envs.playbook.most_tosses`) it took
-#: 0.37-0.45 of the stage's time per toss in four runs of O1 and O3 on the defaults, with
-#: full and shortened crowd stages (``benchmarks/playbook_time.py``); the 0.6 kept also
-#: covers the earlier rule's ceiling of 2.03 seconds per crowd second, which the slowest
-#: runs reached at 1.45-1.60 (0.52-0.66 per toss)
-PLAYBOOK_TOSS_SHARE = 0.6
+#: 0.37-0.64 of the stage's time per toss in ten runs of the three objects, with full and
+#: shortened crowd stages, on fast and slow days (``benchmarks/playbook_time.py``)
+PLAYBOOK_TOSS_SHARE = 0.65
 #: Seconds the time budget keeps for what follows the crowd stage whatever its length: the
 #: playbook's worker processes starting and loading the model, the last saves, the reward
 #: curve's plot

@@ -375,7 +375,7 @@ def test_the_time_budget_rule_at_its_breakpoints():
         playbook_seconds,
     )
 
-    assert (PLAYBOOK_TOSS_SHARE, END_RESERVE) == (0.6, 15.0)
+    assert (PLAYBOOK_TOSS_SHARE, END_RESERVE) == (0.65, 15.0)
     # 600 s in, 0.06 s a step, a 140 s playbook: 600.06 + 140 + 15 = 755.06 s.
     assert not crowd_must_stop(600.0, 0.06, 140.0, 900.0)
     assert not crowd_must_stop(600.0, 0.06, 140.0, 755.06 + 1e-9)
@@ -383,10 +383,10 @@ def test_the_time_budget_rule_at_its_breakpoints():
     # No reserve: 800.06 + 80 = 880.06 s.
     assert not crowd_must_stop(800.0, 0.06, 80.0, 900.0, reserve=0.0)
     assert crowd_must_stop(800.0, 0.06, 80.0, 880.0, reserve=0.0)
-    # The whole playbook's at most 19,844 tosses at 0.6 of a 25 ms crowd toss each.
-    assert playbook_seconds(TrainConfig(), 6000, 0.025) == pytest.approx(0.6 * 19844 * 0.025)
+    # The whole playbook's at most 19,844 tosses at 0.65 of a 25 ms crowd toss each.
+    assert playbook_seconds(TrainConfig(), 6000, 0.025) == pytest.approx(0.65 * 19844 * 0.025)
     # After 3,490 crowd tosses at most 8,692, at 40 ms a crowd toss.
-    assert playbook_seconds(TrainConfig(), 3490, 0.04) == pytest.approx(0.6 * 8692 * 0.04)
+    assert playbook_seconds(TrainConfig(), 3490, 0.04) == pytest.approx(0.65 * 8692 * 0.04)
     assert playbook_seconds(TrainConfig(), 3490, 0.04, share=1.0) == pytest.approx(347.68)
 
 
