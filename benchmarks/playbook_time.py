@@ -28,7 +28,8 @@ def main() -> None:
     for run in args.runs:
         try:
             config = TrainConfig.load(run / "config.json")
-            timings = pd.read_csv(run / "timings.csv").set_index("part")
+            # A resumed part has a row for each of its pieces.
+            timings = pd.read_csv(run / "timings.csv").groupby("part", sort=False).sum()
         except (OSError, ValueError, UsageError) as exc:
             parser.error(f"{run}: not a training run with timings.csv ({exc})")
         if not {"crowd", "playbook"} <= set(timings.index):

@@ -37,6 +37,10 @@ def main() -> None:
     try:
         config = TrainConfig.load(args.run / "config.json")
         shutil.copytree(args.run, args.copy)
+        timings = args.copy / "timings.csv"
+        if timings.is_file():  # the copy's timings hold its own playbook, not the run's
+            lines = timings.read_text().splitlines(keepends=True)
+            timings.write_text("".join(ln for ln in lines if not ln.startswith("playbook,")))
         model = load_toss_model(str(args.copy / "model.zip"))
     except (OSError, ValueError, UsageError) as exc:
         parser.error(f"{args.run}: {exc}")
