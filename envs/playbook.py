@@ -16,6 +16,7 @@ Every combination has its own seed, so the result does not depend on the worker 
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -105,7 +106,12 @@ def most_tosses(
     for n_scenes, keep in rounds:
         per_combination += alive * n_scenes
         alive = min(alive, keep)
-    return per_combination * len(combinations(diagonal=diagonal))
+    return per_combination * _n_combinations(diagonal)
+
+
+@functools.cache  # the time budget asks at every crowd step
+def _n_combinations(diagonal: bool) -> int:
+    return len(combinations(diagonal=diagonal))
 
 
 def check_rounds(rounds: Sequence[tuple[int, int]]) -> None:
