@@ -73,7 +73,7 @@ TIME_BUDGET = 900.0
 #: The crowd playbook's wall time per toss as a share of the crowd stage's per toss before
 #: it, an upper bound (the time budget's estimate, :func:`playbook_seconds`): against the
 #: most tosses the playbook could make (:func:`~sb3_toss.envs.playbook.most_tosses`) it took
-#: 0.37-0.64 of the stage's time per toss in ten runs of the three objects, with full and
+#: 0.37-0.64 of the stage's time per toss in 13 runs of the three objects, with full and
 #: shortened crowd stages, on fast and slow days (``benchmarks/playbook_time.py``)
 PLAYBOOK_TOSS_SHARE = 0.65
 #: Seconds the time budget keeps for what follows the crowd stage whatever its length: the
