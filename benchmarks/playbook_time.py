@@ -15,9 +15,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from sb3_toss.envs.playbook import ROUNDS, most_tosses
 from sb3_toss.errors import UsageError
-from sb3_toss.training import PLAYBOOK_TOSS_SHARE, TrainConfig, playbook_seconds
+from sb3_toss.training import (
+    PLAYBOOK_TOSS_SHARE,
+    TrainConfig,
+    playbook_most_tosses,
+    playbook_seconds,
+)
 
 
 def main() -> None:
@@ -30,19 +34,13 @@ def main() -> None:
             config = TrainConfig.load(run / "config.json")
             # A resumed part has a row for each of its pieces.
             timings = pd.read_csv(run / "timings.csv").groupby("part", sort=False).sum()
-        except (OSError, ValueError, UsageError) as exc:
+        except (OSError, KeyError, ValueError, UsageError) as exc:
             parser.error(f"{run}: not a training run with timings.csv ({exc})")
         if not {"crowd", "playbook"} <= set(timings.index):
             parser.error(f"{run}: timings.csv has no crowd stage and playbook")
         crowd, book = timings.loc["crowd"], timings.loc["playbook"]
         pace = crowd.seconds / crowd.tosses
-        most = most_tosses(
-            int(crowd.tosses),
-            config.playbook_rounds or ROUNDS,
-            config.playbook_lobs,
-            config.playbook_diagonal,
-            config.playbook_model,
-        )
+        most = playbook_most_tosses(config, int(crowd.tosses))
         estimate = playbook_seconds(config, int(crowd.tosses), pace)
         rows.append(
             {

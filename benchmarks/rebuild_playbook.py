@@ -43,6 +43,7 @@ def main() -> None:
             timings.write_text("".join(ln for ln in lines if not ln.startswith("playbook,")))
         model = load_toss_model(str(args.copy / "model.zip"))
     except (OSError, ValueError, UsageError) as exc:
+        shutil.rmtree(args.copy, ignore_errors=True)  # no half-made copy is left behind
         parser.error(f"{args.run}: {exc}")
     start = time.perf_counter()
     _playbook_stage(config, args.copy, False, model, args.crowd_tosses)

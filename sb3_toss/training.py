@@ -944,23 +944,29 @@ def crowd_must_stop(
     return elapsed + step_time + playbook + reserve > budget
 
 
-def playbook_seconds(
-    config: TrainConfig, crowd_tosses: int, toss_time: float, share: float = PLAYBOOK_TOSS_SHARE
-) -> float:
-    """The time budget's estimate of the playbook's seconds after ``crowd_tosses`` crowd
-    tosses of ``toss_time`` seconds each (the stage's pace so far): ``share`` of that pace
-    for each toss the playbook can make at most. Per toss rather than per second of the
-    stage, since the playbook's rounds grow in steps with the stage's length."""
+def playbook_most_tosses(config: TrainConfig, crowd_tosses: int) -> int:
+    """The most tosses the run's playbook can make after ``crowd_tosses`` crowd tosses
+    (:func:`~sb3_toss.envs.playbook.most_tosses` for the run's playbook settings)."""
     from sb3_toss.envs.playbook import ROUNDS, most_tosses
 
-    tosses = most_tosses(
+    return most_tosses(
         crowd_tosses,
         config.playbook_rounds or ROUNDS,
         lobs=config.playbook_lobs,
         diagonal=config.playbook_diagonal,
         model_candidate=config.playbook_model,
     )
-    return share * tosses * toss_time
+
+
+def playbook_seconds(
+    config: TrainConfig, crowd_tosses: int, toss_time: float, share: float = PLAYBOOK_TOSS_SHARE
+) -> float:
+    """The time budget's estimate of the playbook's seconds after ``crowd_tosses`` crowd
+    tosses of ``toss_time`` seconds each (the stage's pace so far): ``share`` of that pace
+    for each toss the playbook can make at most (:func:`playbook_most_tosses`). Per toss
+    rather than per second of the stage, since the playbook's rounds grow in steps with the
+    stage's length."""
+    return share * playbook_most_tosses(config, crowd_tosses) * toss_time
 
 
 def _crowd_budget(config: TrainConfig, started: float, budget: float, total: int):
